@@ -1,0 +1,23 @@
+"""taichi_vp: non-Newtonian free-surface flow in 3-D by a variational stress solve.
+
+Importing this package has no side effects; call :func:`init` to choose the Taichi backend
+and the float precision before building a grid::
+
+    import taichi_vp as vp
+    vp.init(arch="cpu", precision="f64")
+    grid = vp.MacGrid((32, 32, 32), h=0.01, walls=vp.Walls.make("free_slip"))
+"""
+
+from .backend import init
+from .boundaries import Walls, FREE_SLIP, NO_SLIP, PERIODIC
+from .rheology import (Rheology, newtonian, bingham, power_law, herschel_bulkley,
+                       paper_fluid, FLUIDS)
+from .grid import MacGrid
+from .stress_solve import StressSolver, SolverOptions, SolveInfo, SolverDivergedError
+
+__all__ = [
+    "init", "Walls", "FREE_SLIP", "NO_SLIP", "PERIODIC", "Rheology", "newtonian", "bingham",
+    "power_law", "herschel_bulkley", "paper_fluid", "FLUIDS", "MacGrid", "StressSolver",
+    "SolverOptions", "SolveInfo", "SolverDivergedError",
+]
+__version__ = "0.1.0"

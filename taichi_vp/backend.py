@@ -1,0 +1,76 @@
+"""Taichi backend selection.
+
+Importing :mod:`taichi_vp` does nothing to Taichi; the caller picks the backend and the
+float precision once, with :func:`init`, before building any grid.
+"""
+
+from __future__ import annotations
+
+import os
+
+import taichi as ti
+
+_ARCHS = {
+    "cpu": "cpu",
+    "gpu": "gpu",
+    "cuda": "cuda",
+    "vulkan": "vulkan",
+    "metal": "metal",
+}
+_PRECISIONS = {"f64": "f64", "f32": "f32"}
+
+_state = {"arch": None, "precision": None}
+
+
+def init(arch: str = "cpu", precision: str = "f64", *, debug: bool = False,
+         cpu_threads: int | None = None) -> None:
+    """Initialise Taichi for taichi_vp.
+
+    arch: ``cpu`` (tests), ``gpu`` (Taichi picks CUDA/Vulkan/Metal), ``cuda``, ``vulkan``.
+    precision: ``f64`` (default) or ``f32`` (a speed option; loosen solver tolerances to ~1e-5).
+    Calling it again with the same arguments is a no-op; with other arguments Taichi is reset,
+    which invalidates every grid and solver built before.
+    """
+    if arch not in _ARCHS:
+        raise ValueError(f"arch must be one of {sorted(_ARCHS)}, got {arch!r}")
+    if precision not in _PRECISIONS:
+        raise ValueError(f"precision must be one of {sorted(_PRECISIONS)}, got {precision!r}")
+    if _state["arch"] == arch and _state["precision"] == precision:
+        return
+    if _state["arch"] is not None:
+        ti.reset()
+    kwargs = dict(
+        arch=getattr(ti, _ARCHS[arch]),
+        default_fp=ti.f64 if precision == "f64" else ti.f32,
+        default_ip=ti.i32,
+        offline_cache=True,
+        debug=debug,
+        log_level=ti.WARN,
+    )
+    if cpu_threads is not None:
+        kwargs["cpu_max_num_threads"] = int(cpu_threads)
+    cache = os.environ.get("TAICHI_VP_CACHE")
+    if cache:
+        kwargs["offline_cache_file_path"] = cache
+    ti.init(**kwargs)
+    _state["arch"] = arch
+    _state["precision"] = precision
+
+
+def real():
+    """The Taichi float type chosen by :func:`init`."""
+    if _state["precision"] is None:
+        raise RuntimeError("call taichi_vp.init(arch=..., precision=...) before building a grid")
+    return ti.f64 if _state["precision"] == "f64" else ti.f32
+
+
+def numpy_real():
+    import numpy as np
+
+    real()
+    return np.float64 if _state["precision"] == "f64" else np.float32
+
+
+def current() -> dict:
+    """The arch and precision in force (None before :func:`init`)."""
+    return dict(_state)

@@ -1,0 +1,290 @@
+"""Stencil kernels of the MAC grid: ghost layers, the weighted strain operator ``B`` and its
+transpose (the weighted divergence ``B^T``).
+
+Conventions (see :mod:`taichi_vp.layout`): every array is padded by ``PAD`` on each side and
+indexed by storage index = logical + PAD. Kernels take ndarrays, so one compiled kernel serves
+every grid size; the grid size is read from the array shape.
+
+Ghost layers carry the boundary conditions, so ``B`` and ``B^T`` are plain stencils:
+
+* periodic axis: ghosts copy the opposite side (a node-aligned index ``n`` is index ``0``);
+* wall, tangential velocity: ghost = -inside (no-slip, the wall value is 0) or +inside
+  (free-slip; edges on a free-slip wall carry no stress, so it is never used);
+* wall-normal velocities are 0 and are not unknowns.
+
+``fold_face_ghosts`` is the exact adjoint of ``fill_face_ghosts``; ``B^T`` is gathered on the
+padded faces and folded, so ``<B u, s> = <u, B^T s>`` holds to round-off for every wall kind.
+"""
+
+
+import taichi as ti
+
+from .boundaries import NO_SLIP, PERIODIC
+from .layout import PAD, STRAIN_STENCIL, EDGE_CELLS, CELL_EDGES, STRESS_OFFSET
+
+walls_t = ti.types.vector(6, ti.i32)
+
+_EDGE_NODE_AXES = tuple(tuple(d for d in range(3) if STRESS_OFFSET[s][d] == 0.0)
+                        for s in range(6))
+
+
+@ti.func
+def _at(d: ti.template(), t, p, q):
+    """Index vector with component ``d`` = t and the other two = (p, q) in axis order."""
+    return ti.Vector([t, p, q]) if ti.static(d == 0) else (
+        ti.Vector([p, t, q]) if ti.static(d == 1) else ti.Vector([p, q, t]))
+
+
+@ti.func
+def _sizes(a: ti.template()):
+    return ti.Vector([a.shape[0] - 2 * PAD - 1, a.shape[1] - 2 * PAD - 1,
+                      a.shape[2] - 2 * PAD - 1])
+
+
+_OTHER = ((1, 2), (0, 2), (0, 1))
+
+
+@ti.func
+def _factor(kind):
+    """Ghost factor of a tangential velocity across a wall: -1 no-slip, +1 free-slip."""
+    return ti.select(kind == NO_SLIP, -1.0, 1.0)
+
+
+# ---------------------------------------------------------------------------------------
+# ghost layers
+# ---------------------------------------------------------------------------------------
+def fill_face_ghosts(vel, walls):
+    """Fill the ghost faces of a face array (3 components) from the walls' rules
+    (axis by axis, so corner ghosts compose)."""
+    for d in range(3):
+        _fill_face_ghosts_axis(vel, walls, d)
+
+
+def fold_face_ghosts(vel, walls):
+    """Adjoint of :func:`fill_face_ghosts`: add what ghost faces hold into the faces they
+    copy, with the same factors, and clear the ghosts (axes in reverse order)."""
+    for d in (2, 1, 0):
+        _fold_face_ghosts_axis(vel, walls, d)
+
+
+@ti.kernel
+def _fill_face_ghosts_axis(vel: ti.types.ndarray(), walls: walls_t, d: ti.template()):
+    for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
+        nd = vel.shape[d] - 2 * PAD - 1
+        kind_lo = walls[2 * d]
+        fl = _factor(walls[2 * d])
+        fh = _factor(walls[2 * d + 1])
+        i_first = _at(d, PAD, p, q)
+        i_last = _at(d, PAD + nd - 1, p, q)
+        i_low = _at(d, PAD - 1, p, q)
+        i_high = _at(d, PAD + nd, p, q)
+        for c in ti.static(range(3)):
+            if ti.static(c == d):
+                # (a branch-free select: Taichi 1.7 mis-compiles two ifs on one condition here)
+                vel[i_high][c] = ti.select(kind_lo == PERIODIC, vel[i_first][c], vel[i_high][c])
+            if ti.static(c != d):
+                if kind_lo == PERIODIC:
+                    vel[i_low][c] = vel[i_last][c]
+                    vel[i_high][c] = vel[i_first][c]
+                else:
+                    vel[i_low][c] = fl * vel[i_first][c]
+                    vel[i_high][c] = fh * vel[i_last][c]
+
+
+@ti.kernel
+def _fold_face_ghosts_axis(vel: ti.types.ndarray(), walls: walls_t, d: ti.template()):
+    for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
+        nd = vel.shape[d] - 2 * PAD - 1
+        kind_lo = walls[2 * d]
+        fl = _factor(walls[2 * d])
+        fh = _factor(walls[2 * d + 1])
+        i_first = _at(d, PAD, p, q)
+        i_last = _at(d, PAD + nd - 1, p, q)
+        i_low = _at(d, PAD - 1, p, q)
+        i_high = _at(d, PAD + nd, p, q)
+        for c in ti.static(range(3)):
+            if ti.static(c == d):
+                is_p = kind_lo == PERIODIC
+                vel[i_first][c] = vel[i_first][c] + ti.select(is_p, vel[i_high][c], 0.0)
+                vel[i_high][c] = ti.select(is_p, 0.0, vel[i_high][c])
+            if ti.static(c != d):
+                glo = vel[i_low][c]
+                ghi = vel[i_high][c]
+                vel[i_low][c] = 0.0
+                vel[i_high][c] = 0.0
+                if kind_lo == PERIODIC:
+                    vel[i_last][c] = vel[i_last][c] + glo
+                    vel[i_first][c] = vel[i_first][c] + ghi
+                else:
+                    vel[i_first][c] = vel[i_first][c] + fl * glo
+                    vel[i_last][c] = vel[i_last][c] + fh * ghi
+
+
+@ti.kernel
+def fill_cell_ghosts(a: ti.types.ndarray(), walls: walls_t):
+    """Ghost cells: periodic copies, or zero beyond a wall (no fluid outside the box)."""
+    for d in ti.static(range(3)):
+        for p, q in ti.ndrange(a.shape[_OTHER[d][0]], a.shape[_OTHER[d][1]]):
+            nd = a.shape[d] - 2 * PAD - 1
+            if walls[2 * d] == PERIODIC:
+                a[_at(d, PAD - 1, p, q)] = a[_at(d, PAD + nd - 1, p, q)]
+                a[_at(d, PAD + nd, p, q)] = a[_at(d, PAD, p, q)]
+            else:
+                a[_at(d, PAD - 1, p, q)] = a[_at(d, PAD - 1, p, q)] * 0.0
+                a[_at(d, PAD + nd, p, q)] = a[_at(d, PAD + nd, p, q)] * 0.0
+
+
+@ti.kernel
+def fill_stress_ghosts(sig: ti.types.ndarray(), walls: walls_t):
+    """Periodic axes: an edge stress at node index n is the one at index 0."""
+    for d in ti.static(range(3)):
+        for p, q in ti.ndrange(sig.shape[_OTHER[d][0]], sig.shape[_OTHER[d][1]]):
+            nd = sig.shape[d] - 2 * PAD - 1
+            if walls[2 * d] == PERIODIC:
+                for s in ti.static(range(3, 6)):
+                    if ti.static(d in _EDGE_NODE_AXES[s]):
+                        sig[_at(d, PAD + nd, p, q)][s] = sig[_at(d, PAD, p, q)][s]
+
+
+# ---------------------------------------------------------------------------------------
+# strain and divergence
+# ---------------------------------------------------------------------------------------
+@ti.func
+def strain_at(vel: ti.template(), I, s: ti.template()):
+    """Unweighted strain-rate stencil of stress component s at storage index I (1/h units
+    left to the caller): e_aa for s < 3, 2 e_ab for the edge components."""
+    acc = 0.0 * vel[I][0]
+    for e in ti.static(STRAIN_STENCIL[s]):
+        acc += e[2] * vel[I + ti.Vector(e[1])][e[0]]
+    return acc
+
+
+@ti.func
+def q_normal(x0, x1, x2):
+    """The normal-stress block of Q (J2 = sigma^T Q sigma) applied to (x0, x1, x2)."""
+    return ti.Vector([2.0 * x0 - x1 - x2, 2.0 * x1 - x0 - x2, 2.0 * x2 - x0 - x1]) / 6.0
+
+
+@ti.func
+def cell_j2(sig: ti.template(), I):
+    """J2 at cell I: normal part exact, shear part the mean of the squared stresses of the
+    cell's four edges of each family."""
+    a = sig[I][0]
+    b = sig[I][1]
+    c = sig[I][2]
+    j2 = ((a - b) ** 2 + (b - c) ** 2 + (c - a) ** 2) / 6.0
+    for s in ti.static(range(3, 6)):
+        for o in ti.static(CELL_EDGES[s]):
+            j2 += 0.25 * sig[I + ti.Vector(o)][s] ** 2
+    return j2
+
+
+@ti.func
+def cell_bilinear(sig: ti.template(), v: ti.template(), I):
+    """sigma^T Q v at cell I."""
+    a = sig[I][0]
+    b = sig[I][1]
+    c = sig[I][2]
+    r = ((a - b) * (v[I][0] - v[I][1]) + (b - c) * (v[I][1] - v[I][2])
+         + (c - a) * (v[I][2] - v[I][0])) / 6.0
+    for s in ti.static(range(3, 6)):
+        for o in ti.static(CELL_EDGES[s]):
+            r += 0.25 * sig[I + ti.Vector(o)][s] * v[I + ti.Vector(o)][s]
+    return r
+
+
+@ti.func
+def interior(a: ti.template()):
+    """Storage indices of logical -1 .. n+1 (every stencil neighbour stays in bounds)."""
+    return ti.ndrange((1, a.shape[0] - 1), (1, a.shape[1] - 1), (1, a.shape[2] - 1))
+
+
+MODE_STRAIN = 0   # out = B vel
+MODE_GRAD = 1     # out = -B vel + grad F(sigma)
+MODE_HESS = 2     # out = B vel + HessF(sigma) x + eps diag_b x
+
+
+@ti.kernel
+def strain_plus_potential(vel: ti.types.ndarray(), sig: ti.types.ndarray(),
+                          x: ti.types.ndarray(), coef: ti.types.ndarray(),
+                          ws: ti.types.ndarray(), diag_b: ti.types.ndarray(),
+                          out: ti.types.ndarray(), inv_h: float, eps: float,
+                          mode: ti.template()):
+    """Stress-space result of B and of the potential's derivatives; see MODE_*.
+
+    coef holds per cell (W f'/q, W (f'' - f'/q)/q^2, gamma) with ghost cells filled; gamma is
+    beta * sigma^T Q x for the Hessian product."""
+    for I in ti.grouped(ti.ndrange((1, ws.shape[0] - 1), (1, ws.shape[1] - 1), (1, ws.shape[2] - 1))):
+        r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        for s in ti.static(range(6)):
+            w = ws[I][s]
+            if w > 0.0:
+                val = w * inv_h * strain_at(vel, I, s)
+                if ti.static(mode == MODE_GRAD):
+                    val = -val
+                if ti.static(mode != MODE_STRAIN):
+                    if ti.static(s < 3):
+                        qs = q_normal(sig[I][0], sig[I][1], sig[I][2])
+                        if ti.static(mode == MODE_GRAD):
+                            val += coef[I][0] * qs[s]
+                        else:
+                            qx = q_normal(x[I][0], x[I][1], x[I][2])
+                            val += coef[I][0] * qx[s] + coef[I][2] * qs[s]
+                    else:
+                        sa = 0.0 * w
+                        sg = 0.0 * w
+                        for o in ti.static(EDGE_CELLS[s]):
+                            sa += coef[I + ti.Vector(o)][0]
+                            sg += coef[I + ti.Vector(o)][2]
+                        if ti.static(mode == MODE_GRAD):
+                            val += 0.25 * sa * sig[I][s]
+                        else:
+                            val += 0.25 * (sa * x[I][s] + sg * sig[I][s])
+                    if ti.static(mode == MODE_HESS):
+                        val += eps * diag_b[I][s] * x[I][s]
+                r[s] = val
+        out[I] = r
+
+
+@ti.kernel
+def divergence_gather(sig: ti.types.ndarray(), ws: ti.types.ndarray(),
+                      out: ti.types.ndarray(), inv_h: float):
+    """out = B^T sig on every padded face, before folding the ghosts."""
+    for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
+        t = ti.Vector([0.0, 0.0, 0.0])
+        for s in ti.static(range(6)):
+            for e in ti.static(STRAIN_STENCIL[s]):
+                J = I - ti.Vector(e[1])
+                t[e[0]] += e[2] * ws[J][s] * sig[J][s]
+        out[I] = t * inv_h
+
+
+@ti.kernel
+def velocity_from_divergence(bt: ti.types.ndarray(), ustar: ti.types.ndarray(),
+                             wf: ti.types.ndarray(), fok: ti.types.ndarray(),
+                             out: ti.types.ndarray(), scale: float, keep_air: ti.template()):
+    """On active faces out = ustar - scale * bt / W_f (scale = dt / rho); on wall-normal faces 0;
+    on the other faces ustar if keep_air else 0."""
+    for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
+        r = ti.Vector([0.0, 0.0, 0.0])
+        for c in ti.static(range(3)):
+            w = wf[I][c]
+            if w > 0.0:
+                r[c] = ustar[I][c] - scale * bt[I][c] / w
+            elif ti.static(keep_air):
+                if fok[I][c] == 0.0:
+                    r[c] = ustar[I][c]
+        out[I] = r
+
+
+@ti.kernel
+def scaled_divergence(bt: ti.types.ndarray(), wf: ti.types.ndarray(),
+                      out: ti.types.ndarray(), scale: float):
+    """out = scale * bt / W_f on active faces, 0 elsewhere (dt M^-1 B^T x, scale = dt/rho)."""
+    for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
+        r = ti.Vector([0.0, 0.0, 0.0])
+        for c in ti.static(range(3)):
+            w = wf[I][c]
+            if w > 0.0:
+                r[c] = scale * bt[I][c] / w
+        out[I] = r

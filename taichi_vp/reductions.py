@@ -1,0 +1,62 @@
+"""Deterministic reductions over padded grid arrays.
+
+Each sum is taken in a fixed order (rows in parallel, then the row sums serially), so the same
+inputs give bit-identical results on the CPU however the threads are scheduled.
+"""
+
+
+import taichi as ti
+
+
+@ti.kernel
+def dot(a: ti.types.ndarray(), b: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
+    """sum over the array of a . b (vector elements)."""
+    for i, j in ti.ndrange(a.shape[0], a.shape[1]):
+        s = 0.0
+        for k in range(a.shape[2]):
+            s += (a[i, j, k] * b[i, j, k]).sum()
+        rows[i, j] = s
+    total = 0.0
+    ti.loop_config(serialize=True)
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            total += rows[i, j]
+    return total
+
+
+
+@ti.kernel
+def dot_faces(a: ti.types.ndarray(), b: ti.types.ndarray(), wf: ti.types.ndarray(),
+              rows: ti.types.ndarray()) -> float:
+    """sum over active faces (W_f > 0) of a b / W_f."""
+    for i, j in ti.ndrange(a.shape[0], a.shape[1]):
+        s = 0.0
+        for k in range(a.shape[2]):
+            for c in ti.static(range(3)):
+                w = wf[i, j, k][c]
+                if w > 0.0:
+                    s += a[i, j, k][c] * b[i, j, k][c] / w
+        rows[i, j] = s
+    total = 0.0
+    ti.loop_config(serialize=True)
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            total += rows[i, j]
+    return total
+
+
+@ti.kernel
+def max_abs(a: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
+    """max over the array of |a| (largest component)."""
+    for i, j in ti.ndrange(a.shape[0], a.shape[1]):
+        s = 0.0
+        for k in range(a.shape[2]):
+            s = ti.max(s, ti.abs(a[i, j, k]).max())
+        rows[i, j] = s
+    total = 0.0
+    ti.loop_config(serialize=True)
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            total = ti.max(total, rows[i, j])
+    return total
+

@@ -1,0 +1,560 @@
+"""The stress-divergence step as a min-max problem, solved by its dual with Newton-CG.
+
+Given the velocity after advection and body force, ``u*``, one step of size ``dt`` solves
+
+    min over u, max over sigma   I(u, sigma) = sum_f rho W_f/(2 dt) (u_f - u*_f)^2
+                                              + sigma . B u - sum_c W_c f(q_c)
+
+(METHOD.md section 4). Minimising over u gives ``u(sigma) = u* - dt M^-1 B^T sigma``; what is
+left is the convex dual
+
+    Phi(sigma) = dt/2 |M^-1/2 B^T sigma|^2 - sigma . B u* + sum_c W_c f(q_c),
+    grad Phi   = -B u(sigma) + grad F(sigma)          (the constitutive-law residual, 1/s),
+    Hess Phi   = dt B M^-1 B^T + Hess F               (applied matrix-free, never assembled),
+
+minimised by Newton's method: each direction by Jacobi-preconditioned conjugate gradients,
+then a backtracking (Armijo) line search on Phi. Convergence: ``|grad Phi| <= tol |B u*|``.
+After the solve the momentum balance ``rho W_f (u - u*)/dt = -(B^T sigma)_f`` holds exactly,
+the discrete constitutive law and incompressibility hold to the tolerance, and the
+traction-free surface and the wall conditions hold by construction.
+"""
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, asdict
+
+import numpy as np
+import taichi as ti
+
+from . import operators as ops
+from . import reductions as red
+from .grid import MacGrid
+from .layout import PAD, CELL_EDGES, EDGE_CELLS, CELL_OFFSET
+from .rheology import Rheology, potential, NEWTONIAN
+
+
+class SolverDivergedError(RuntimeError):
+    """Raised by a solve with ``on_failure="raise"`` that did not converge."""
+
+
+@dataclass
+class SolveInfo:
+    """What a stress solve did. ``residual`` is ``|grad Phi| / |B u*|`` at the end."""
+
+    converged: bool
+    newton_iterations: int
+    cg_iterations: int
+    residual: float
+    scale: float
+    backtracks: int
+    wall_time_s: float
+    message: str
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class SolverOptions:
+    """tol: relative residual; max_newton / max_cg: iteration caps (max_cg per Newton step);
+    proximal: safeguard ``eps * diag(dt B M^-1 B^T)`` added to the Newton matrix (it changes
+    the direction, not the solution); on_failure: ``warn``, ``raise`` or ``ignore``."""
+
+    tol: float = 1e-9
+    max_newton: int = 60
+    max_cg: int = 5000
+    proximal: float = 1e-10
+    armijo: float = 1e-4
+    on_failure: str = "warn"
+
+    def __post_init__(self):
+        if not (0 < self.tol < 1):
+            raise ValueError(f"tol must be in (0, 1), got {self.tol!r}")
+        if self.max_newton < 1 or self.max_cg < 1:
+            raise ValueError("max_newton and max_cg must be >= 1")
+        if not (self.proximal >= 0 and math.isfinite(self.proximal)):
+            raise ValueError(f"proximal must be >= 0, got {self.proximal!r}")
+        if self.on_failure not in ("warn", "raise", "ignore"):
+            raise ValueError("on_failure must be 'warn', 'raise' or 'ignore'")
+
+
+class StressSolver:
+    """Solves the stress step on a :class:`MacGrid` for one fluid.
+
+    Work arrays are allocated here, once; :meth:`solve` only launches kernels.
+    density: rho (kg/m^3).
+    """
+
+    def __init__(self, grid: MacGrid, rheology: Rheology, density: float,
+                 options: "SolverOptions | None" = None):
+        if not (math.isfinite(density) and density > 0):
+            raise ValueError(f"density must be > 0 kg/m^3, got {density!r}")
+        self.grid = grid
+        self.density = float(density)
+        self.options = options or SolverOptions()
+        self.set_rheology(rheology)
+        S, R = grid.storage, grid.real
+        v6 = lambda: ti.Vector.ndarray(6, R, S)  # noqa: E731
+        v3 = lambda: ti.Vector.ndarray(3, R, S)  # noqa: E731
+        # stress space
+        self.sigma = v6()    # the stresses (Pa) at their locations; warm start for the next solve
+        self.grad = v6()     # grad Phi (1/s, W-weighted)
+        self.dirn = v6()     # Newton direction
+        self.r, self.z, self.p, self.hp = v6(), v6(), v6(), v6()   # CG work
+        self.pinv = v6()     # inverse Jacobi diagonal
+        self.diag_b = v6()   # diag(dt B M^-1 B^T), approximate at merged ghost entries
+        self.bus = v6()      # B u*
+        # face space
+        self.ustar = v3()    # u* (m/s) on faces
+        self.vel = v3()      # u(sigma) (m/s) on faces
+        self.bt = v3()       # B^T sigma
+        self.tv = v3()       # scratch: B^T x
+        self.tv2 = v3()      # scratch: dt M^-1 B^T x
+        self.w_face_g = v3()  # W_f with ghosts filled (for diag_b)
+        # cells
+        self.coef = ti.Vector.ndarray(3, R, S)  # (W f'/q, W (f''-f'/q)/q^2, gamma)
+        self.last_info = None
+
+    def set_rheology(self, rheology: Rheology) -> None:
+        if not isinstance(rheology, Rheology):
+            raise TypeError("rheology must be a taichi_vp.Rheology")
+        self.rheology = rheology
+        rh = rheology
+        self._params = (float(rh.mubar), float(rh.shear_yield_stress), float(rh.exponent),
+                        float(rh.delta))
+        self._model = (rh.kind, self._params)   # the potential the kernels use now
+
+    # -- data in and out -----------------------------------------------------------------
+    def set_ustar(self, u, v, w) -> None:
+        """u* on x-, y- and z-faces (m/s), logical shapes (scalars broadcast)."""
+        self.ustar.from_numpy(self.grid.faces_to_padded(u, v, w))
+
+    def velocity(self):
+        """(u, v, w) after the solve (m/s) on their faces; air faces keep u*."""
+        return self.grid.padded_to_faces(self.vel.to_numpy())
+
+    def stress(self) -> dict:
+        """The six stress components (Pa) at their locations (0 where not an unknown)."""
+        return self.grid.padded_to_stress(self.sigma.to_numpy())
+
+    def pressure(self) -> np.ndarray:
+        """p = -(sxx + syy + szz)/3 (Pa) at cell centres; 0 in cells without fluid."""
+        s = self.stress()
+        return -(s["sxx_cell"] + s["syy_cell"] + s["szz_cell"]) / 3.0
+
+    def divergence(self) -> np.ndarray:
+        """div u (1/s) at cells holding fluid (W_c > 0); 0 elsewhere."""
+        g = self.grid
+        ops.strain_plus_potential(self.vel, self.sigma, self.sigma, self.coef, g.w_stress,
+                                  self.diag_b, self.r, 1.0 / g.h, 0.0, ops.MODE_STRAIN)
+        e = g.padded_to_stress(self.r.to_numpy())
+        wc = g.cell_fractions()
+        tr = e["sxx_cell"] + e["syy_cell"] + e["szz_cell"]
+        return np.where(wc > 0, tr / np.where(wc > 0, wc, 1.0), 0.0)
+
+    def potential_cell(self) -> np.ndarray:
+        """f(sqrt J2) (Pa/s) at cells (the paper's Fig. 7 quantity), 0 without fluid."""
+        ops.fill_stress_ghosts(self.sigma, self.grid.walls_vec)
+        _cell_potential(self.sigma, self.grid.w_cell, self.coef, self.rheology.kind,
+                        *self._params)
+        return self.grid.unpad(self.coef.to_numpy()[..., 2], CELL_OFFSET)
+
+    def dual_value(self, dt: float) -> float:
+        """Phi(sigma) at the current stresses and u* (for checks; the solver never needs it)."""
+        g = self.grid
+        sdt = dt / self.density
+        self._prepare(sdt)
+        self._divergence(self.sigma, self.bt)
+        quad = 0.5 * sdt * red.dot_faces(self.bt, self.bt, g.w_face, g.rows)
+        lin = red.dot(self.sigma, self.bus, g.rows)
+        ops.fill_stress_ghosts(self.sigma, g.walls_vec)
+        self.dirn.fill(0)
+        pot = _delta_potential(self.dirn, self.sigma, 1.0, g.w_cell, g.rows,
+                               self.rheology.kind, *self._params)
+        return quad - lin + pot
+
+    def gradient(self, dt: float) -> np.ndarray:
+        """grad Phi at the current stresses (padded, 6 components), for checks."""
+        sdt = dt / self.density
+        self._prepare(sdt)
+        self._evaluate(sdt, 1.0 / self.grid.h)
+        return self.grad.to_numpy()
+
+    def hessian_apply(self, dt: float, x: np.ndarray) -> np.ndarray:
+        """Hess Phi x at the current stresses (no proximal term), for checks."""
+        sdt = dt / self.density
+        self._prepare(sdt)
+        self._evaluate(sdt, 1.0 / self.grid.h)
+        eps, self.options.proximal = self.options.proximal, 0.0
+        try:
+            self.p.from_numpy(x.astype(self.grid.np_real))
+            self.hessian_product(self.p, self.hp, sdt)
+        finally:
+            self.options.proximal = eps
+        return self.hp.to_numpy()
+
+    def reset_stress(self) -> None:
+        self.sigma.fill(0)
+
+    # -- the solve -----------------------------------------------------------------------
+    def solve(self, dt: float, warm_start: bool = True) -> SolveInfo:
+        """Solve one stress step of size dt (s) from the u* held in ``self.ustar``.
+
+        Afterwards ``self.vel`` holds u (ghosts filled) and ``self.sigma`` the stresses."""
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+        t0 = time.perf_counter()
+        g, opt = self.grid, self.options
+        inv_h = 1.0 / g.h
+        sdt = dt / self.density
+        quadratic = self.rheology.kind == NEWTONIAN
+
+        scale = self._prepare(sdt)
+        if scale == 0.0:
+            # u* is a rigid motion compatible with the walls: sigma = 0 is the exact solution
+            self.sigma.fill(0)
+            self._evaluate(sdt, inv_h)
+            return self._finish(SolveInfo(True, 0, 0, 0.0, 0.0, 0, 0.0,
+                                          "u* is rigid: zero stress"), t0)
+        if not warm_start:
+            self.sigma.fill(0)
+        newton = cg_total = backtracks = 0
+        cold = (not warm_start) or red.max_abs(self.sigma, g.rows) == 0.0
+        if self.rheology.yield_stress > 0 and cold:
+            # Cold start of a yield-stress fluid: the Newtonian solution of viscosity mubar is
+            # the predictor (one Newton step; it removes the singular rigid-zone start).
+            self._model = (NEWTONIAN, self._params)
+            _, n0, c0, b0, _, _ = self._newton_loop(sdt, inv_h, scale, True,
+                                                      max(opt.tol, 1e-4))
+            newton, cg_total, backtracks = n0, c0, b0
+            self._model = (self.rheology.kind, self._params)
+        converged, n1, c1, b1, gnorm, message = self._newton_loop(sdt, inv_h, scale, quadratic)
+        newton += n1
+        cg_total += c1
+        backtracks += b1
+        info = SolveInfo(converged, newton, cg_total, gnorm / scale, scale, backtracks, 0.0,
+                         message)
+        return self._finish(info, t0)
+
+    def _newton_loop(self, sdt, inv_h, scale, quadratic, tol=None):
+        """Newton iterations on the current potential until |grad| <= tol * scale.
+        Returns (converged, newton, cg, backtracks, |grad|, message)."""
+        opt, g = self.options, self.grid
+        tol = opt.tol if tol is None else tol
+        gnorm = self._evaluate(sdt, inv_h)
+        newton = cg_total = backtracks = 0
+        g_prev = None
+        message = "converged"
+        converged = gnorm <= tol * scale
+        while not converged:
+            if newton >= opt.max_newton:
+                message = f"no convergence in {opt.max_newton} Newton iterations"
+                break
+            if not math.isfinite(gnorm):
+                message = "residual is not finite"
+                break
+            target = 0.5 * tol * scale / gnorm
+            if quadratic:
+                eta = target
+            elif g_prev is None:
+                eta = max(target, 1e-2)
+            else:
+                eta = max(target, min(0.5, 0.9 * (gnorm / g_prev) ** 2))
+            cg_its, cg_ok = self._newton_direction(sdt, inv_h, eta * gnorm, opt.max_cg)
+            cg_total += cg_its
+            slope = red.dot(self.grad, self.dirn, g.rows)
+            if not (slope < 0.0):
+                # not a descent direction (CG broke down): use the preconditioned gradient
+                _precond_gradient(self.grad, self.pinv, self.dirn)
+                slope = red.dot(self.grad, self.dirn, g.rows)
+            step, nb = self._line_search(sdt, inv_h, slope)
+            backtracks += nb
+            g_prev = gnorm
+            if step > 0.0:
+                _axpy(self.sigma, step, self.dirn)
+                gnorm = self._evaluate(sdt, inv_h)
+            else:
+                # Near the solution the change of Phi drowns in round-off; accept the full
+                # step only if it lowers the residual, else stop and say so.
+                _axpy(self.sigma, 1.0, self.dirn)
+                gnorm = self._evaluate(sdt, inv_h)
+                if not gnorm < g_prev:
+                    _axpy(self.sigma, -1.0, self.dirn)
+                    gnorm = self._evaluate(sdt, inv_h)
+                    message = "line search failed to decrease Phi or the residual"
+                    break
+            newton += 1
+            converged = gnorm <= tol * scale
+        return converged, newton, cg_total, backtracks, gnorm, message
+
+    def _prepare(self, sdt: float) -> float:
+        """Ghosts of u*, diag(dt B M^-1 B^T) and B u* (u* on unknown faces, 0 on walls).
+        Returns |B u*|."""
+        g = self.grid
+        inv_h = 1.0 / g.h
+        self._model = (self.rheology.kind, self._params)
+        ops.fill_face_ghosts(self.ustar, g.walls_vec)
+        self.w_face_g.copy_from(g.w_face)
+        ops.fill_face_ghosts(self.w_face_g, g.walls_mask_vec)
+        _diag_b(g.w_stress, self.w_face_g, self.diag_b, sdt * inv_h * inv_h)
+        ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.tv, 0.0,
+                                     False)
+        ops.fill_face_ghosts(self.tv, g.walls_vec)
+        ops.strain_plus_potential(self.tv, self.sigma, self.sigma, self.coef, g.w_stress,
+                                  self.diag_b, self.bus, inv_h, 0.0, ops.MODE_STRAIN)
+        return math.sqrt(red.dot(self.bus, self.bus, g.rows))
+
+    def _finish(self, info: SolveInfo, t0: float) -> SolveInfo:
+        info.wall_time_s = time.perf_counter() - t0
+        self.last_info = info
+        if not info.converged:
+            text = (f"stress solve did not converge: {info.message} (residual "
+                    f"{info.residual:.3e} after {info.newton_iterations} Newton / "
+                    f"{info.cg_iterations} CG iterations)")
+            if self.options.on_failure == "raise":
+                raise SolverDivergedError(text)
+            if self.options.on_failure == "warn":
+                warnings.warn(text, RuntimeWarning, stacklevel=3)
+        return info
+
+    # -- pieces ----------------------------------------------------------------------------
+    def _update_coefficients(self, sig) -> None:
+        g = self.grid
+        ops.fill_stress_ghosts(sig, g.walls_vec)
+        _cell_coefficients(sig, g.w_cell, self.coef, self._model[0], *self._model[1])
+        ops.fill_cell_ghosts(self.coef, g.walls_vec)
+
+    def _divergence(self, x, out) -> None:
+        """out = B^T x on the faces (ghosts folded)."""
+        g = self.grid
+        ops.divergence_gather(x, g.w_stress, out, 1.0 / g.h)
+        ops.fold_face_ghosts(out, g.walls_vec)
+
+    def _evaluate(self, sdt: float, inv_h: float) -> float:
+        """u(sigma), the cell coefficients and grad Phi at the current sigma; returns |grad|."""
+        g = self.grid
+        self._update_coefficients(self.sigma)
+        self._divergence(self.sigma, self.bt)
+        ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.vel, sdt,
+                                     True)
+        ops.fill_face_ghosts(self.vel, g.walls_vec)
+        ops.strain_plus_potential(self.vel, self.sigma, self.sigma, self.coef, g.w_stress,
+                                  self.diag_b, self.grad, inv_h, 0.0, ops.MODE_GRAD)
+        return math.sqrt(red.dot(self.grad, self.grad, g.rows))
+
+    def hessian_product(self, x, out, sdt: float) -> None:
+        """out = (Hess Phi + proximal) x at the current sigma (cell coefficients current)."""
+        g = self.grid
+        inv_h = 1.0 / g.h
+        ops.fill_stress_ghosts(x, g.walls_vec)
+        self._divergence(x, self.tv)
+        ops.scaled_divergence(self.tv, g.w_face, self.tv2, sdt)
+        ops.fill_face_ghosts(self.tv2, g.walls_vec)
+        _cell_gamma(self.sigma, x, self.coef)
+        ops.fill_cell_ghosts(self.coef, g.walls_vec)
+        ops.strain_plus_potential(self.tv2, self.sigma, x, self.coef, g.w_stress, self.diag_b,
+                                  out, inv_h, self.options.proximal, ops.MODE_HESS)
+
+    def _newton_direction(self, sdt, inv_h, atol, max_cg):
+        """Jacobi-PCG for Hess d = -grad, to |residual| <= atol. Returns (iterations, ok)."""
+        g = self.grid
+        _jacobi_inverse(self.sigma, self.coef, g.w_stress, self.diag_b, self.pinv,
+                        self.options.proximal)
+        self.dirn.fill(0)
+        _cg_start(self.grad, self.pinv, self.r, self.z, self.p)
+        rz = red.dot(self.r, self.z, g.rows)
+        its = 0
+        while its < max_cg:
+            self.hessian_product(self.p, self.hp, sdt)
+            pap = red.dot(self.p, self.hp, g.rows)
+            if not (pap > 0.0):
+                return its, its > 0
+            alpha = rz / pap
+            _axpy(self.dirn, alpha, self.p)
+            _axpy(self.r, -alpha, self.hp)
+            _mul(self.r, self.pinv, self.z)
+            its += 1
+            rr = red.dot(self.r, self.r, g.rows)
+            if math.sqrt(rr) <= atol:
+                return its, True
+            rz_new = red.dot(self.r, self.z, g.rows)
+            _xpay(self.z, rz_new / rz, self.p)
+            rz = rz_new
+        return its, False
+
+    def _line_search(self, sdt, inv_h, slope):
+        """Backtracking on Phi(sigma + t d); the quadratic part is exact in t, the potential
+        part is summed cell by cell as differences. Returns (t, backtracks)."""
+        g = self.grid
+        self._divergence(self.dirn, self.tv)
+        lin = sdt * red.dot_faces(self.bt, self.tv, g.w_face, g.rows) \
+            - red.dot(self.dirn, self.bus, g.rows)
+        quad = sdt * red.dot_faces(self.tv, self.tv, g.w_face, g.rows)
+        ops.fill_stress_ghosts(self.dirn, g.walls_vec)
+        t = 1.0
+        for nb in range(40):
+            dphi = t * lin + 0.5 * t * t * quad + _delta_potential(
+                self.sigma, self.dirn, t, g.w_cell, g.rows, self._model[0], *self._model[1])
+            if dphi <= self.options.armijo * t * slope:
+                return t, nb
+            t *= 0.5
+        return 0.0, 40
+
+
+# ---------------------------------------------------------------------------------------
+# kernels
+# ---------------------------------------------------------------------------------------
+@ti.func
+def _is_cell(I, n):
+    L = I - PAD
+    return 0 <= L[0] < n[0] and 0 <= L[1] < n[1] and 0 <= L[2] < n[2]
+
+
+@ti.kernel
+def _cell_coefficients(sig: ti.types.ndarray(), wc: ti.types.ndarray(),
+                       coef: ti.types.ndarray(), kind: ti.template(), mubar: float, k: float,
+                       m: float, delta: float):
+    n = ops._sizes(wc)
+    for I in ti.grouped(ti.ndrange((1, wc.shape[0] - 1), (1, wc.shape[1] - 1), (1, wc.shape[2] - 1))):
+        r = ti.Vector([0.0, 0.0, 0.0])
+        w = wc[I]
+        if w > 0.0 and _is_cell(I, n):
+            f, a, b = potential(ops.cell_j2(sig, I), kind, mubar, k, m, delta)
+            r = ti.Vector([w * a, w * b, 0.0])
+        coef[I] = r
+
+
+@ti.kernel
+def _cell_potential(sig: ti.types.ndarray(), wc: ti.types.ndarray(),
+                    coef: ti.types.ndarray(), kind: ti.template(), mubar: float, k: float,
+                    m: float, delta: float):
+    """coef[..][2] = f(sqrt J2) at cells with fluid (not weighted)."""
+    n = ops._sizes(wc)
+    for I in ti.grouped(ti.ndrange((1, wc.shape[0] - 1), (1, wc.shape[1] - 1), (1, wc.shape[2] - 1))):
+        val = 0.0
+        if wc[I] > 0.0 and _is_cell(I, n):
+            f, a, b = potential(ops.cell_j2(sig, I), kind, mubar, k, m, delta)
+            val = f - potential(0.0 * f, kind, mubar, k, m, delta)[0]
+        coef[I][2] = val
+
+
+@ti.kernel
+def _cell_gamma(sig: ti.types.ndarray(), x: ti.types.ndarray(), coef: ti.types.ndarray()):
+    """gamma_c = beta_c * sigma^T Q x at every cell with a nonzero beta."""
+    for I in ti.grouped(ti.ndrange((1, coef.shape[0] - 1), (1, coef.shape[1] - 1), (1, coef.shape[2] - 1))):
+        b = coef[I][1]
+        gm = 0.0 * b
+        if b != 0.0:
+            gm = b * ops.cell_bilinear(sig, x, I)
+        coef[I][2] = gm
+
+
+@ti.func
+def _j2_along(sig: ti.template(), d: ti.template(), t, I):
+    a = sig[I][0] + t * d[I][0]
+    b = sig[I][1] + t * d[I][1]
+    c = sig[I][2] + t * d[I][2]
+    j2 = ((a - b) ** 2 + (b - c) ** 2 + (c - a) ** 2) / 6.0
+    for s in ti.static(range(3, 6)):
+        for o in ti.static(CELL_EDGES[s]):
+            J = I + ti.Vector(o)
+            j2 += 0.25 * (sig[J][s] + t * d[J][s]) ** 2
+    return j2
+
+
+@ti.kernel
+def _delta_potential(sig: ti.types.ndarray(), d: ti.types.ndarray(), t: float,
+                     wc: ti.types.ndarray(), rows: ti.types.ndarray(), kind: ti.template(),
+                     mubar: float, k: float, m: float, delta: float) -> float:
+    """sum_c W_c [f(q_c(sigma + t d)) - f(q_c(sigma))], in a fixed order."""
+    n = ops._sizes(wc)
+    for i, j in ti.ndrange(wc.shape[0], wc.shape[1]):
+        s = 0.0
+        for kk in range(wc.shape[2]):
+            I = ti.Vector([i, j, kk])
+            if wc[I] > 0.0 and _is_cell(I, n):
+                f1, a1, b1 = potential(_j2_along(sig, d, t, I), kind, mubar, k, m, delta)
+                f0, a0, b0 = potential(ops.cell_j2(sig, I), kind, mubar, k, m, delta)
+                s += wc[I] * (f1 - f0)
+        rows[i, j] = s
+    total = 0.0
+    ti.loop_config(serialize=True)
+    for i in range(wc.shape[0]):
+        for j in range(wc.shape[1]):
+            total += rows[i, j]
+    return total
+
+
+@ti.kernel
+def _diag_b(ws: ti.types.ndarray(), wfg: ti.types.ndarray(), diag: ti.types.ndarray(),
+            factor: float):
+    """diag(dt B M^-1 B^T) ~ factor * sum over stencil faces of W_s^2 / W_f."""
+    for I in ti.grouped(ti.ndrange((1, ws.shape[0] - 1), (1, ws.shape[1] - 1), (1, ws.shape[2] - 1))):
+        r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        for s in ti.static(range(6)):
+            w = ws[I][s]
+            if w > 0.0:
+                acc = 0.0 * w
+                for e in ti.static(ops.STRAIN_STENCIL[s]):
+                    wf = wfg[I + ti.Vector(e[1])][e[0]]
+                    if wf > 0.0:
+                        acc += w * w / wf
+                r[s] = factor * acc
+        diag[I] = r
+
+
+@ti.kernel
+def _jacobi_inverse(sig: ti.types.ndarray(), coef: ti.types.ndarray(), ws: ti.types.ndarray(),
+                    diag_b: ti.types.ndarray(), pinv: ti.types.ndarray(), eps: float):
+    for I in ti.grouped(ti.ndrange((1, ws.shape[0] - 1), (1, ws.shape[1] - 1), (1, ws.shape[2] - 1))):
+        r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        qs = ops.q_normal(sig[I][0], sig[I][1], sig[I][2])
+        for s in ti.static(range(6)):
+            if ws[I][s] > 0.0:
+                dg = (1.0 + eps) * diag_b[I][s]
+                if ti.static(s < 3):
+                    dg += coef[I][0] / 3.0 + coef[I][1] * qs[s] * qs[s]
+                else:
+                    for o in ti.static(EDGE_CELLS[s]):
+                        J = I + ti.Vector(o)
+                        dg += 0.25 * coef[J][0] + coef[J][1] * sig[I][s] * sig[I][s] / 16.0
+                if dg > 0.0:
+                    r[s] = 1.0 / dg
+        pinv[I] = r
+
+
+@ti.kernel
+def _cg_start(grad: ti.types.ndarray(), pinv: ti.types.ndarray(), r: ti.types.ndarray(),
+              z: ti.types.ndarray(), p: ti.types.ndarray()):
+    for I in ti.grouped(grad):
+        r[I] = -grad[I]
+        z[I] = pinv[I] * r[I]
+        p[I] = z[I]
+
+
+@ti.kernel
+def _precond_gradient(grad: ti.types.ndarray(), pinv: ti.types.ndarray(),
+                      d: ti.types.ndarray()):
+    for I in ti.grouped(grad):
+        d[I] = -pinv[I] * grad[I]
+
+
+@ti.kernel
+def _axpy(y: ti.types.ndarray(), a: float, x: ti.types.ndarray()):
+    """y += a x"""
+    for I in ti.grouped(y):
+        y[I] += a * x[I]
+
+
+@ti.kernel
+def _xpay(x: ti.types.ndarray(), a: float, y: ti.types.ndarray()):
+    """y = x + a y"""
+    for I in ti.grouped(y):
+        y[I] = x[I] + a * y[I]
+
+
+@ti.kernel
+def _mul(a: ti.types.ndarray(), b: ti.types.ndarray(), out: ti.types.ndarray()):
+    for I in ti.grouped(out):
+        out[I] = a[I] * b[I]

@@ -1,0 +1,34 @@
+"""Small builders shared by the tests."""
+
+import numpy as np
+
+import taichi_vp as vp
+from taichi_vp.layout import STRESS_OFFSET, VELOCITY_OFFSET, logical_extent
+
+
+def random_state(grid, rng, fill=0.7):
+    """Random cell fractions (some empty, some partial, most full) on a grid."""
+    w = rng.uniform(0.0, 1.0, grid.n)
+    w[w > fill] = 1.0
+    w[w < 0.15] = 0.0
+    grid.set_cell_fractions(w)
+    return w
+
+
+def random_stress(grid, rng, scale=1.0):
+    """A random padded stress array, zero where no stress unknown lives."""
+    ws = grid.w_stress.to_numpy()
+    s = rng.normal(0.0, scale, ws.shape)
+    return np.where(ws > 0, s, 0.0)
+
+
+def random_faces(grid, rng, scale=1.0):
+    comps = [rng.normal(0.0, scale, logical_extent(VELOCITY_OFFSET[c], grid.n))
+             for c in range(3)]
+    return comps
+
+
+def layer(grid, depth):
+    """Fluid below z = depth, by the paper's fraction rule."""
+    zc = grid.cell_centres()[..., 2]
+    grid.set_phi(zc - depth)

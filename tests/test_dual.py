@@ -1,0 +1,72 @@
+"""The dual functional's derivatives: the gradient matches central differences of Phi and
+the Hessian-vector product matches differences of the gradient (random stress, random
+fractions, every fluid model)."""
+
+import numpy as np
+import pytest
+
+import taichi_vp as vp
+
+from helpers import random_state, random_stress, random_faces
+
+MODELS = {
+    "newtonian": vp.newtonian(2.0),
+    "bingham": vp.bingham(2.0, 3.0),
+    "dilatant": vp.power_law(2.0, 1.5, delta=0.05),
+    "pseudoplastic": vp.power_law(2.0, 0.6, delta=0.05),
+    "herschel_bulkley": vp.herschel_bulkley(2.0, 3.0, 0.7, delta=0.05),
+}
+
+
+@pytest.fixture(scope="module")
+def setup():
+    rng = np.random.default_rng(7)
+    grid = vp.MacGrid((4, 5, 4), 0.1, vp.Walls.make("free_slip", x="periodic",
+                                                      z_minus="no_slip"))
+    random_state(grid, rng)
+    solver = vp.StressSolver(grid, MODELS["newtonian"], 1000.0)
+    solver.set_ustar(*random_faces(grid, rng))
+    return grid, solver, rng
+
+
+@pytest.mark.parametrize("model", sorted(MODELS))
+def test_gradient_matches_finite_differences(setup, model):
+    grid, solver, rng = setup
+    solver.set_rheology(MODELS[model])
+    dt = 0.05
+    s0 = random_stress(grid, rng, scale=4.0)
+    d = random_stress(grid, rng)
+    solver.sigma.from_numpy(s0)
+    g = solver.gradient(dt)
+    eps = 1e-5
+    solver.sigma.from_numpy(s0 + eps * d)
+    fp = solver.dual_value(dt)
+    solver.sigma.from_numpy(s0 - eps * d)
+    fm = solver.dual_value(dt)
+    fd = (fp - fm) / (2 * eps)
+    an = float((g * d).sum())
+    assert abs(fd - an) <= 1e-6 * max(abs(an), 1.0), (fd, an)
+
+
+@pytest.mark.parametrize("model", sorted(MODELS))
+def test_hessian_matches_gradient_differences(setup, model):
+    grid, solver, rng = setup
+    solver.set_rheology(MODELS[model])
+    dt = 0.05
+    s0 = random_stress(grid, rng, scale=4.0)
+    d = random_stress(grid, rng)
+    solver.sigma.from_numpy(s0)
+    hd = solver.hessian_apply(dt, d)
+    eps = 1e-6
+    solver.sigma.from_numpy(s0 + eps * d)
+    gp = solver.gradient(dt)
+    solver.sigma.from_numpy(s0 - eps * d)
+    gm = solver.gradient(dt)
+    fd = (gp - gm) / (2 * eps)
+    err = np.abs(fd - hd).max()
+    assert err <= 1e-5 * np.abs(hd).max(), err
+    # and the Hessian is symmetric: e . H d == d . H e
+    e = random_stress(grid, rng)
+    solver.sigma.from_numpy(s0)
+    he = solver.hessian_apply(dt, e)
+    assert abs((e * hd).sum() - (d * he).sum()) <= 1e-10 * np.abs(e * hd).sum()

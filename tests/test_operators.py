@@ -1,0 +1,86 @@
+"""The MAC-grid operators: B^T is the exact adjoint of B for every wall kind, and B measures
+strain rates exactly for linear velocity fields."""
+
+import numpy as np
+import pytest
+
+import taichi_vp as vp
+from taichi_vp import operators as ops
+from taichi_vp import reductions as red
+
+from helpers import random_state, random_stress, random_faces
+
+WALLS = {
+    "free_slip": vp.Walls.make("free_slip"),
+    "no_slip": vp.Walls.make("no_slip"),
+    "mixed": vp.Walls.make("free_slip", x="periodic", z_minus="no_slip", y_plus="no_slip"),
+    "periodic": vp.Walls.make("periodic"),
+}
+
+
+def _apply_B(grid, u_padded, out):
+    import taichi as ti
+    v = ti.Vector.ndarray(3, grid.real, grid.storage)
+    v.from_numpy(u_padded)
+    ops.fill_face_ghosts(v, grid.walls_vec)
+    ops.strain_plus_potential(v, out, out, out, grid.w_stress, out, out, 1.0 / grid.h, 0.0,
+                              ops.MODE_STRAIN)
+    return out.to_numpy()
+
+
+@pytest.mark.parametrize("walls", sorted(WALLS))
+def test_divergence_is_adjoint_of_strain(walls, rng):
+    import taichi as ti
+    grid = vp.MacGrid((5, 4, 6), 0.1, WALLS[walls])
+    random_state(grid, rng)
+    # u on the unknown faces only (wall faces 0), sigma on the stress unknowns
+    u = grid.faces_to_padded(*random_faces(grid, rng))
+    wf = grid.w_face.to_numpy()
+    u = np.where(wf > 0, u, 0.0)
+    s = random_stress(grid, rng)
+    out = ti.Vector.ndarray(6, grid.real, grid.storage)
+    Bu = _apply_B(grid, u, out)
+    sig = ti.Vector.ndarray(6, grid.real, grid.storage)
+    sig.from_numpy(s)
+    bt = ti.Vector.ndarray(3, grid.real, grid.storage)
+    ops.divergence_gather(sig, grid.w_stress, bt, 1.0 / grid.h)
+    ops.fold_face_ghosts(bt, grid.walls_vec)
+    BTs = np.where(wf > 0, bt.to_numpy(), 0.0)
+    lhs = float((Bu * s).sum())
+    rhs = float((u * BTs).sum())
+    assert abs(lhs - rhs) <= 1e-12 * (abs(lhs) + np.abs(Bu * s).sum())
+    assert np.count_nonzero(grid.w_stress.to_numpy()) > 50
+
+
+def test_strain_of_linear_field_is_exact(rng):
+    """u = A x with a traceless A: every full cell and interior edge sees A's strain rate."""
+    import taichi as ti
+    grid = vp.MacGrid((6, 6, 6), 0.05, vp.Walls.make("periodic"))  # no wall constraints
+    grid.set_cell_fractions(np.ones(grid.n))
+    A = rng.normal(size=(3, 3))
+    A -= np.trace(A) / 3 * np.eye(3)
+    from taichi_vp.layout import VELOCITY_OFFSET
+    comps = []
+    for c in range(3):
+        x = grid.coordinates(VELOCITY_OFFSET[c])
+        comps.append(x @ A[c])
+    u = grid.faces_to_padded(*comps)
+    out = ti.Vector.ndarray(6, grid.real, grid.storage)
+    # interior only: periodic wrap breaks a linear field at the box edge, so compare there
+    Bu = grid.padded_to_stress(_apply_B(grid, u, out))
+    sl = (slice(2, -2),) * 3
+    assert np.allclose(Bu["sxx_cell"][sl], A[0, 0], atol=1e-12)
+    assert np.allclose(Bu["szz_cell"][sl], A[2, 2], atol=1e-12)
+    assert np.allclose(Bu["sxy_edge_z"][sl], A[0, 1] + A[1, 0], atol=1e-12)
+    assert np.allclose(Bu["sxz_edge_y"][sl], A[0, 2] + A[2, 0], atol=1e-12)
+    assert np.allclose(Bu["syz_edge_x"][sl], A[1, 2] + A[2, 1], atol=1e-12)
+
+
+def test_reductions_are_deterministic(rng):
+    import taichi as ti
+    grid = vp.MacGrid((20, 20, 20), 0.1)
+    a = ti.Vector.ndarray(6, grid.real, grid.storage)
+    a.from_numpy(rng.normal(size=grid.storage + (6,)))
+    vals = {red.dot(a, a, grid.rows) for _ in range(5)}
+    assert len(vals) == 1
+    assert np.isclose(vals.pop(), (a.to_numpy() ** 2).sum(), rtol=1e-12)
