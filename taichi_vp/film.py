@@ -41,7 +41,8 @@ def exact_velocity(rheology: Rheology, z, depth: float, density: float, theta: f
         zp = max(H - ty / G, 0.0)
         zz = np.minimum(z, zp)
         return n / (n + 1) / G * K ** (-1 / n) * ((G * H - ty) ** ((n + 1) / n)
-                                                   - (G * (H - zz) - ty) ** ((n + 1) / n))
+                                                   - np.maximum(G * (H - zz) - ty, 0.0)
+                                                   ** ((n + 1) / n))
     raise ValueError(rheology.kind)
 
 
@@ -84,10 +85,10 @@ class FilmFlow:
         self.grid = MacGrid((2, 2, self.cells + 2), h, walls)
         zc = self.grid.cell_centres()[..., 2]
         self.grid.set_phi(zc - self.depth)
-        self.options = options or SolverOptions(tol=1e-10)
+        self.options = options or SolverOptions(tol=1e-8)
         self.solver = None
 
-    def run(self, rheology: Rheology, steps: int = 60, steady_tol: float = 1e-9,
+    def run(self, rheology: Rheology, steps: int = 40, steady_tol: float = 1e-5,
             relax_times: float = 10.0) -> FilmResult:
         """Implicit steps of size ``relax_times * rho H^2 / mu_scale`` from rest until the
         velocity changes by less than ``steady_tol`` of its size."""
@@ -109,6 +110,7 @@ class FilmFlow:
         gx = GRAVITY * math.sin(self.theta) * dt
         gz = -GRAVITY * math.cos(self.theta) * dt
         u, v, w = (np.zeros(x.shape) for x in g.padded_to_faces(s.vel.to_numpy()))
+        weights = g.face_weights()
         newton = cg = 0
         converged = True
         for step in range(1, steps + 1):
@@ -117,7 +119,8 @@ class FilmFlow:
             newton += info.newton_iterations
             cg += info.cg_iterations
             converged &= info.converged
-            un, vn, wn = s.velocity()
+            # no advection in a uniform film; air faces (not unknowns) are set to 0
+            un, vn, wn = (np.where(wt > 0, c, 0.0) for c, wt in zip(s.velocity(), weights))
             change = np.abs(un - u).max() / max(np.abs(un).max(), 1e-300)
             u, v, w = un, vn, wn
             if change < steady_tol:

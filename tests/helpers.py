@@ -32,3 +32,19 @@ def layer(grid, depth):
     """Fluid below z = depth, by the paper's fraction rule."""
     zc = grid.cell_centres()[..., 2]
     grid.set_phi(zc - depth)
+
+
+def block(grid, lo, hi):
+    """Fluid in the axis-aligned box [lo, hi] (m), by the paper's fraction rule on the box's
+    signed distance."""
+    x = grid.cell_centres()
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    q = np.maximum(lo - x, x - hi)
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(q.max(axis=-1), 0.0)
+    grid.set_phi(outside + inside)
+
+
+def max_active(grid, faces):
+    """max |velocity| over the unknown faces."""
+    return max(np.abs(f[w > 0]).max(initial=0.0) for f, w in zip(faces, grid.face_weights()))

@@ -1,0 +1,152 @@
+"""The stress solve: rest, free fall, the limits that must hold, incompressibility, and
+honest reporting of failure."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import taichi_vp as vp
+
+from helpers import layer, block, max_active
+
+RHO, G = 1000.0, 9.8
+MODELS = {
+    "newtonian": vp.newtonian(10.0),
+    "bingham": vp.bingham(10.0, 100.0),
+    "dilatant": vp.power_law(10.0, 1.2),
+    "pseudoplastic": vp.power_law(10.0, 0.8),
+    "herschel_bulkley": vp.herschel_bulkley(10.0, 100.0, 0.8),
+}
+
+
+@pytest.fixture(scope="module")
+def rest():
+    """A layer 0.43 m deep (top cell 30% full) in a closed free-slip box of 0.1 m cells."""
+    grid = vp.MacGrid((5, 4, 6), 0.1)
+    layer(grid, 0.43)
+    return grid, vp.StressSolver(grid, MODELS["newtonian"], RHO)
+
+
+@pytest.mark.parametrize("model", sorted(MODELS))
+def test_layer_at_rest_is_hydrostatic(rest, model):
+    grid, solver = rest
+    solver.set_rheology(MODELS[model])
+    solver.reset_stress()
+    dt = 0.01
+    solver.set_ustar(0.0, 0.0, -G * dt)
+    info = solver.solve(dt)
+    assert info.converged, info
+    assert max_active(grid, solver.velocity()) < 1e-8 * G * dt
+    wc = grid.cell_fractions()
+    assert 0 < wc.min(initial=1, where=wc > 0) < 1   # the top cell is partly filled
+    z = grid.cell_centres()[..., 2]
+    p_exact = RHO * G * (0.43 - z)
+    full = wc == 1.0
+    # Bingham's rigid stress is not unique; the pressure still matches to 1e-5 rho g H
+    assert np.abs(solver.pressure()[full] - p_exact[full]).max() < 1e-5 * RHO * G * 0.43
+
+
+@pytest.mark.parametrize("model", ["newtonian", "bingham", "pseudoplastic"])
+def test_free_fall_has_zero_stress(model):
+    grid = vp.MacGrid((8, 8, 8), 0.05)
+    c = grid.cell_centres() - 0.2
+    grid.set_phi(np.linalg.norm(c, axis=-1) - 0.12)
+    solver = vp.StressSolver(grid, MODELS[model], RHO)
+    dt = 0.02
+    ustar = (0.3, -0.1, -1.5 - G * dt)   # any rigid translation away from the walls
+    solver.set_ustar(*ustar)
+    info = solver.solve(dt)
+    assert info.converged
+    assert all(np.abs(s).max() == 0.0 for s in solver.stress().values())
+    for comp, w, value in zip(solver.velocity(), grid.face_weights(), ustar):
+        assert np.all(comp[w > 0] == value)
+
+
+@pytest.fixture(scope="module")
+def collapse():
+    """A block in a corner of the floor, released: the first step of a dam break."""
+    grid = vp.MacGrid((8, 6, 8), 0.05)
+    block(grid, (-1.0, -1.0, -1.0), (0.21, 0.3, 0.23))
+    solver = vp.StressSolver(grid, MODELS["newtonian"], RHO,
+                             vp.SolverOptions(tol=1e-10))
+    return grid, solver
+
+
+def _collapse_velocity(collapse, rheology, dt=0.01):
+    grid, solver = collapse
+    solver.set_rheology(rheology)
+    solver.reset_stress()
+    solver.set_ustar(0.0, 0.0, -G * dt)
+    info = solver.solve(dt)
+    assert info.converged, info
+    return [c.copy() for c in solver.velocity()], info
+
+
+def test_limits_equal_newtonian(collapse):
+    """Bingham with Y = 0 and the power law with n = 1 are the Newtonian fluid."""
+    u_n, _ = _collapse_velocity(collapse, vp.newtonian(10.0))
+    umax = max(np.abs(c).max() for c in u_n)
+    assert umax > 1e-3   # the block does flow
+    for other in (vp.bingham(10.0, 0.0), vp.power_law(10.0, 1.0),
+                  vp.herschel_bulkley(10.0, 0.0, 1.0)):
+        u_o, _ = _collapse_velocity(collapse, other)
+        err = max(np.abs(a - b).max() for a, b in zip(u_n, u_o))
+        assert err < 1e-7 * umax, (other.name, err)
+
+
+def test_huge_yield_stress_holds_block_at_rest(collapse):
+    grid, solver = collapse
+    dt = 0.01
+    u, info = _collapse_velocity(collapse, vp.bingham(10.0, 1e9), dt)
+    assert max_active(grid, u) < 1e-8 * G * dt
+    # while a modest yield stress lets it slump
+    u, _ = _collapse_velocity(collapse, vp.bingham(10.0, 50.0), dt)
+    assert max_active(grid, u) > 1e-3 * G * dt
+
+
+@pytest.mark.parametrize("model", ["newtonian", "bingham", "dilatant", "pseudoplastic"])
+def test_divergence_vanishes_in_fluid_cells(collapse, model):
+    grid, solver = collapse
+    dt = 0.01
+    u, info = _collapse_velocity(collapse, MODELS[model], dt)
+    div = solver.divergence()
+    wc = grid.cell_fractions()
+    # the stationarity in the normal stresses sums to W_c div u: it is the residual
+    scale = G * dt / grid.h
+    assert np.abs(wc * div).max() < 1e-7 * scale
+    assert np.abs(div[wc == 1]).max() < 1e-7 * scale
+
+
+def test_non_convergence_is_reported(collapse):
+    grid, solver = collapse
+    solver.set_rheology(MODELS["bingham"])
+    solver.reset_stress()
+    solver.options = vp.SolverOptions(tol=1e-12, max_newton=1)
+    solver.set_ustar(0.0, 0.0, -G * 0.01)
+    try:
+        with pytest.warns(RuntimeWarning, match="did not converge"):
+            info = solver.solve(0.01)
+        assert not info.converged and info.residual > 1e-12
+        solver.options = vp.SolverOptions(tol=1e-12, max_newton=1, on_failure="raise")
+        solver.reset_stress()
+        with pytest.raises(vp.SolverDivergedError):
+            solver.solve(0.01)
+    finally:
+        solver.options = vp.SolverOptions(tol=1e-10)
+
+
+def test_bad_inputs_are_clear_errors(collapse):
+    grid, solver = collapse
+    with pytest.raises(ValueError, match="dt"):
+        solver.solve(0.0)
+    with pytest.raises(ValueError, match="density"):
+        vp.StressSolver(grid, MODELS["newtonian"], -1.0)
+    with pytest.raises(ValueError, match="tol"):
+        vp.SolverOptions(tol=0.0)
+    with pytest.raises(ValueError, match="shape"):
+        grid.set_cell_fractions(np.ones((2, 2, 2)))
+    with pytest.raises(ValueError, match="periodic"):
+        vp.Walls.make("free_slip", x_minus="periodic")
+    with pytest.raises(ValueError, match="unknown wall side"):
+        vp.Walls.make("free_slip", bottom="no_slip")
