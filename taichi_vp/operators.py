@@ -212,8 +212,8 @@ def strain_plus_potential(vel: ti.types.ndarray(), sig: ti.types.ndarray(),
                           mode: ti.template()):
     """Stress-space result of B and of the potential's derivatives; see MODE_*.
 
-    coef holds per cell (W f'/q, W (f'' - f'/q)/q^2, gamma) with ghost cells filled; gamma is
-    beta * sigma^T Q x for the Hessian product."""
+    coef holds per cell (W f'/q, W (f'' - f'/q)/q^2, gamma, the Hessian's W f'/q) with ghost
+    cells filled; gamma is beta * sigma^T Q x for the Hessian product."""
     for I in ti.grouped(ti.ndrange((1, ws.shape[0] - 1), (1, ws.shape[1] - 1), (1, ws.shape[2] - 1))):
         r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         for s in ti.static(range(6)):
@@ -229,12 +229,15 @@ def strain_plus_potential(vel: ti.types.ndarray(), sig: ti.types.ndarray(),
                             val += coef[I][0] * qs[s]
                         else:
                             qx = q_normal(x[I][0], x[I][1], x[I][2])
-                            val += coef[I][0] * qx[s] + coef[I][2] * qs[s]
+                            val += coef[I][3] * qx[s] + coef[I][2] * qs[s]
                     else:
                         sa = 0.0 * w
                         sg = 0.0 * w
                         for o in ti.static(EDGE_CELLS[s]):
-                            sa += coef[I + ti.Vector(o)][0]
+                            if ti.static(mode == MODE_GRAD):
+                                sa += coef[I + ti.Vector(o)][0]
+                            else:
+                                sa += coef[I + ti.Vector(o)][3]
                             sg += coef[I + ti.Vector(o)][2]
                         if ti.static(mode == MODE_GRAD):
                             val += 0.25 * sa * sig[I][s]

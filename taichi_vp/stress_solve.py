@@ -58,13 +58,17 @@ class SolveInfo:
 @dataclass
 class SolverOptions:
     """tol: relative residual; max_newton / max_cg: iteration caps (max_cg per Newton step);
-    proximal: safeguard ``eps * diag(dt B M^-1 B^T)`` added to the Newton matrix (it changes
-    the direction, not the solution); on_failure: ``warn``, ``raise`` or ``ignore``."""
+    proximal: safeguard ``eps * diag(dt B M^-1 B^T)`` added to the Newton matrix;
+    rigid_curvature: the Newton matrix uses ``max(f'/q, rigid_curvature / mubar)`` in each
+    cell, so rigid Bingham cells (where f'' = f' = 0) keep some deviatoric curvature. Both
+    change the Newton direction, never the solution (the gradient is exact).
+    on_failure: ``warn``, ``raise`` or ``ignore``."""
 
     tol: float = 1e-9
     max_newton: int = 60
     max_cg: int = 5000
     proximal: float = 1e-10
+    rigid_curvature: float = 0.0
     armijo: float = 1e-4
     on_failure: str = "warn"
 
@@ -113,7 +117,8 @@ class StressSolver:
         self.tv2 = v3()      # scratch: dt M^-1 B^T x
         self.w_face_g = v3()  # W_f with ghosts filled (for diag_b)
         # cells
-        self.coef = ti.Vector.ndarray(3, R, S)  # (W f'/q, W (f''-f'/q)/q^2, gamma)
+        # per cell: (W f'/q, W (f''-f'/q)/q^2, gamma, W f'/q floored for the Newton matrix)
+        self.coef = ti.Vector.ndarray(4, R, S)
         self.last_info = None
 
     def set_rheology(self, rheology: Rheology) -> None:
@@ -124,6 +129,7 @@ class StressSolver:
         self._params = (float(rh.mubar), float(rh.shear_yield_stress), float(rh.exponent),
                         float(rh.delta))
         self._model = (rh.kind, self._params)   # the potential the kernels use now
+        self._kappa = 0.0                        # rigid-cell curvature in the Newton matrix
 
     # -- data in and out -----------------------------------------------------------------
     def set_ustar(self, u, v, w) -> None:
@@ -184,14 +190,16 @@ class StressSolver:
     def hessian_apply(self, dt: float, x: np.ndarray) -> np.ndarray:
         """Hess Phi x at the current stresses (no proximal term), for checks."""
         sdt = dt / self.density
-        self._prepare(sdt)
-        self._evaluate(sdt, 1.0 / self.grid.h)
-        eps, self.options.proximal = self.options.proximal, 0.0
+        saved = self.options
+        self.options = SolverOptions(**{**saved.__dict__, "proximal": 0.0,
+                                        "rigid_curvature": 0.0})
         try:
+            self._prepare(sdt)
+            self._evaluate(sdt, 1.0 / self.grid.h)
             self.p.from_numpy(x.astype(self.grid.np_real))
             self.hessian_product(self.p, self.hp, sdt)
         finally:
-            self.options.proximal = eps
+            self.options = saved
         return self.hp.to_numpy()
 
     def reset_stress(self) -> None:
@@ -254,6 +262,9 @@ class StressSolver:
             if not math.isfinite(gnorm):
                 message = "residual is not finite"
                 break
+            if self._kappa != opt.rigid_curvature:
+                self._kappa = opt.rigid_curvature
+                self._update_coefficients(self.sigma)
             target = 0.5 * tol * scale / gnorm
             if quadratic:
                 eta = target
@@ -322,7 +333,8 @@ class StressSolver:
     def _update_coefficients(self, sig) -> None:
         g = self.grid
         ops.fill_stress_ghosts(sig, g.walls_vec)
-        _cell_coefficients(sig, g.w_cell, self.coef, self._model[0], *self._model[1])
+        _cell_coefficients(sig, g.w_cell, self.coef, self._model[0], *self._model[1],
+                           self._kappa)
         ops.fill_cell_ghosts(self.coef, g.walls_vec)
 
     def _divergence(self, x, out) -> None:
@@ -414,14 +426,17 @@ def _is_cell(I, n):
 @ti.kernel
 def _cell_coefficients(sig: ti.types.ndarray(), wc: ti.types.ndarray(),
                        coef: ti.types.ndarray(), kind: ti.template(), mubar: float, k: float,
-                       m: float, delta: float):
+                       m: float, delta: float, floor: float):
+    """Per cell: the gradient's W f'/q, W (f'' - f'/q)/q^2 and, for the Newton matrix,
+    max(W f'/q, floor W / mubar): curvature in the deviatoric directions of rigid (or nearly
+    rigid) cells, where the true Hessian has none."""
     n = ops._sizes(wc)
     for I in ti.grouped(ti.ndrange((1, wc.shape[0] - 1), (1, wc.shape[1] - 1), (1, wc.shape[2] - 1))):
-        r = ti.Vector([0.0, 0.0, 0.0])
+        r = ti.Vector([0.0, 0.0, 0.0, 0.0])
         w = wc[I]
         if w > 0.0 and _is_cell(I, n):
             f, a, b = potential(ops.cell_j2(sig, I), kind, mubar, k, m, delta)
-            r = ti.Vector([w * a, w * b, 0.0])
+            r = ti.Vector([w * a, w * b, 0.0, w * ti.max(a, floor / mubar)])
         coef[I] = r
 
 
@@ -514,11 +529,11 @@ def _jacobi_inverse(sig: ti.types.ndarray(), coef: ti.types.ndarray(), ws: ti.ty
             if ws[I][s] > 0.0:
                 dg = (1.0 + eps) * diag_b[I][s]
                 if ti.static(s < 3):
-                    dg += coef[I][0] / 3.0 + coef[I][1] * qs[s] * qs[s]
+                    dg += coef[I][3] / 3.0 + coef[I][1] * qs[s] * qs[s]
                 else:
                     for o in ti.static(EDGE_CELLS[s]):
                         J = I + ti.Vector(o)
-                        dg += 0.25 * coef[J][0] + coef[J][1] * sig[I][s] * sig[I][s] / 16.0
+                        dg += 0.25 * coef[J][3] + coef[J][1] * sig[I][s] * sig[I][s] / 16.0
                 if dg > 0.0:
                     r[s] = 1.0 / dg
         pinv[I] = r
