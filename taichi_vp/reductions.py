@@ -8,6 +8,18 @@ inputs give bit-identical results on the CPU however the threads are scheduled.
 import taichi as ti
 
 
+@ti.func
+def sum_rows(rows: ti.template()):
+    """The sum of a 2-D array of row sums, serially in index order (call at kernel level,
+    after the parallel loop that fills the rows)."""
+    total = 0.0
+    ti.loop_config(serialize=True)
+    for i in range(rows.shape[0]):
+        for j in range(rows.shape[1]):
+            total += rows[i, j]
+    return total
+
+
 @ti.kernel
 def dot(a: ti.types.ndarray(), b: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
     """sum over the array of a . b (vector elements)."""
@@ -16,12 +28,7 @@ def dot(a: ti.types.ndarray(), b: ti.types.ndarray(), rows: ti.types.ndarray()) 
         for k in range(a.shape[2]):
             s += (a[i, j, k] * b[i, j, k]).sum()
         rows[i, j] = s
-    total = 0.0
-    ti.loop_config(serialize=True)
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            total += rows[i, j]
-    return total
+    return sum_rows(rows)
 
 
 
@@ -37,12 +44,7 @@ def dot_faces(a: ti.types.ndarray(), b: ti.types.ndarray(), wf: ti.types.ndarray
                 if w > 0.0:
                     s += a[i, j, k][c] * b[i, j, k][c] / w
         rows[i, j] = s
-    total = 0.0
-    ti.loop_config(serialize=True)
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            total += rows[i, j]
-    return total
+    return sum_rows(rows)
 
 
 @ti.kernel

@@ -493,12 +493,7 @@ def _delta_potential(sig: ti.types.ndarray(), d: ti.types.ndarray(), t: float,
                 f0, a0, b0 = potential(ops.cell_j2(sig, I), kind, mubar, k, m, delta)
                 s += wc[I] * (f1 - f0)
         rows[i, j] = s
-    total = 0.0
-    ti.loop_config(serialize=True)
-    for i in range(wc.shape[0]):
-        for j in range(wc.shape[1]):
-            total += rows[i, j]
-    return total
+    return red.sum_rows(rows)
 
 
 @ti.kernel

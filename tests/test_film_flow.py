@@ -57,3 +57,14 @@ def test_error_falls_with_refinement(name):
           f"observed orders {['%.2f' % o for o in orders]}")
     assert errs[0] > errs[1] > errs[2]
     assert orders[-1] > 1.5    # second order in h (the discretisation's order)
+
+
+@pytest.mark.parametrize("n", [0.5, 1.5])
+def test_power_law_regularisation_converges(n):
+    """q = sqrt(J2 + delta^2): the surface speed converges as delta -> 0 (METHOD.md)."""
+    base = FLUIDS[f"power_law_{n}"]
+    speeds = [film(16).run(base.with_delta(d)).u[-1] for d in (10.0, 1.0, 0.1, 0.01)]
+    diffs = [abs(a - b) for a, b in zip(speeds, speeds[1:])]
+    print(f"n = {n}: surface speeds {['%.6f' % s for s in speeds]} for delta 10..0.01 Pa")
+    assert diffs[0] > diffs[1] > diffs[2]
+    assert diffs[2] < 1e-3 * abs(speeds[-1])

@@ -51,7 +51,7 @@ def _median_time(fn, repeats):
     return statistics.median(times)
 
 
-def bench(n, fluid, repeats, dt=0.01):
+def bench(n, fluid, repeats, dt=0.01, max_newton=60, max_cg=5000):
     h = 0.01
     margin = 4
     grid = vp.MacGrid((n + 2 * margin,) * 2 + (n + margin,), h)
@@ -62,14 +62,19 @@ def bench(n, fluid, repeats, dt=0.01):
     q[..., 2] = x[..., 2] - hi[2]
     phi = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
     grid.set_phi(phi)
-    solver = vp.StressSolver(grid, FLUIDS[fluid](), RHO, vp.SolverOptions(tol=1e-8))
+    # warm-up: one short solve compiles every kernel
+    solver = vp.StressSolver(grid, FLUIDS[fluid](), RHO,
+                             vp.SolverOptions(tol=1e-8, max_newton=1, max_cg=3,
+                                              on_failure="ignore"))
     solver.set_ustar(0.0, 0.0, -G * dt)
+    solver.solve(dt)
+    solver.options = vp.SolverOptions(tol=1e-8, max_newton=max_newton, max_cg=max_cg,
+                                      on_failure="ignore")
 
     def one():
         solver.reset_stress()
         return solver.solve(dt)
 
-    info = one()   # compiles
     t_solve = _median_time(one, repeats)
     info = solver.last_info
     # Hessian-vector product against a copy of a stress-sized array
@@ -97,15 +102,23 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="+", default=[32, 64])
     ap.add_argument("--fluids", nargs="+", default=list(FLUIDS), choices=list(FLUIDS))
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--bingham-sizes", type=int, nargs="+", default=None,
+                    help="sizes for the Bingham case (default: --sizes)")
+    ap.add_argument("--max-newton", type=int, default=60)
+    ap.add_argument("--max-cg", type=int, default=5000)
     ap.add_argument("--arch", default="cpu")
     ap.add_argument("--precision", default="f64")
     ap.add_argument("--out", help="write a markdown report here")
     args = ap.parse_args()
     vp.init(args.arch, args.precision)
     rows = []
-    for n in args.sizes:
+    for n in sorted(set(args.sizes) | set(args.bingham_sizes or [])):
         for fluid in args.fluids:
-            r = bench(n, fluid, args.repeats)
+            sizes = args.bingham_sizes if (fluid == "bingham" and args.bingham_sizes) \
+                else args.sizes
+            if n not in sizes:
+                continue
+            r = bench(n, fluid, args.repeats, max_newton=args.max_newton, max_cg=args.max_cg)
             rows.append(r)
             print(json.dumps(r), flush=True)
     if args.out:
@@ -131,13 +144,17 @@ def write_report(args, rows):
         "Hessian-vector product must move (a lower bound) over its median time, next to a "
         "plain copy of a 6-component array timed in the same process.",
         "",
-        "| N | fluid | fluid cells | solve (s) | Newton | CG / Newton | Hv (ms) | Hv GB/s | copy GB/s | Hv / copy |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"Caps: {args.max_newton} Newton iterations, {args.max_cg} CG iterations per Newton "
+        "step; `converged` says whether the solve met the tolerance within them.",
+        "",
+        "| N | fluid | fluid cells | solve (s) | Newton | CG / Newton | converged | Hv (ms) | Hv GB/s | copy GB/s | Hv / copy |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['cells']} | {r['fluid']} | {r['fluid_cells']} | {r['solve_s']:.2f} | "
-            f"{r['newton']} | {r['cg_per_newton']:.0f} | {r['hv_ms']:.1f} | "
+            f"{r['newton']} | {r['cg_per_newton']:.0f} | {'yes' if r['converged'] else 'no'} | "
+            f"{r['hv_ms']:.1f} | "
             f"{r['hv_gb_s']:.2f} | {r['copy_gb_s']:.2f} | {r['hv_over_copy']:.2f} |")
     with open(args.out, "w") as fh:
         fh.write("\n".join(lines) + "\n")
