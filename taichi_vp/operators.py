@@ -193,12 +193,6 @@ def cell_bilinear(sig: ti.template(), v: ti.template(), I):
     return r
 
 
-@ti.func
-def interior(a: ti.template()):
-    """Storage indices of logical -1 .. n+1 (every stencil neighbour stays in bounds)."""
-    return ti.ndrange((1, a.shape[0] - 1), (1, a.shape[1] - 1), (1, a.shape[2] - 1))
-
-
 MODE_STRAIN = 0   # out = B vel
 MODE_GRAD = 1     # out = -B vel + grad F(sigma)
 MODE_HESS = 2     # out = B vel + HessF(sigma) x + eps diag_b x

@@ -2,8 +2,7 @@
 
 import numpy as np
 
-import taichi_vp as vp
-from taichi_vp.layout import STRESS_OFFSET, VELOCITY_OFFSET, logical_extent
+from taichi_vp.layout import VELOCITY_OFFSET, logical_extent
 
 
 def random_state(grid, rng, fill=0.7):

@@ -1,8 +1,6 @@
 """The stress solve: rest, free fall, the limits that must hold, incompressibility, and
 honest reporting of failure."""
 
-import warnings
-
 import numpy as np
 import pytest
 
