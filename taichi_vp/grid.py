@@ -61,6 +61,7 @@ class MacGrid:
         self.w_face = ti.Vector.ndarray(3, R, S)  # W_f of active faces (u, v, w)
         self.ok_face = ti.Vector.ndarray(3, R, S)
         self.w_stress = ti.Vector.ndarray(6, R, S)
+        self.w_face_ghosted = ti.Vector.ndarray(3, R, S)  # w_face, ghosts copied (preconditioner)
         self.rows = ti.ndarray(R, S[:2])          # scratch for deterministic reductions
         self.set_cell_fractions(np.zeros(shape))
 
@@ -101,6 +102,8 @@ class MacGrid:
         ops.fill_cell_ghosts(self.w_cell, self.walls_vec)
         _face_masks(self.w_cell, self.w_face, self.ok_face, self.walls_vec)
         ops.fill_face_ghosts(self.ok_face, self.walls_mask_vec)
+        self.w_face_ghosted.copy_from(self.w_face)
+        ops.fill_face_ghosts(self.w_face_ghosted, self.walls_mask_vec)
         _stress_masks(self.w_cell, self.ok_face, self.w_stress, self.walls_vec)
 
     # -- numpy views of padded arrays ----------------------------------------------------

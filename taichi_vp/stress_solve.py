@@ -115,7 +115,6 @@ class StressSolver:
         self.bt = v3()       # B^T sigma
         self.tv = v3()       # scratch: B^T x
         self.tv2 = v3()      # scratch: dt M^-1 B^T x
-        self.w_face_g = v3()  # W_f with ghosts filled (for diag_b)
         # cells
         # per cell: (W f'/q, W (f''-f'/q)/q^2, gamma, W f'/q floored for the Newton matrix)
         self.coef = ti.Vector.ndarray(4, R, S)
@@ -272,7 +271,7 @@ class StressSolver:
                 eta = max(target, 1e-2)
             else:
                 eta = max(target, min(0.5, 0.9 * (gnorm / g_prev) ** 2))
-            cg_its, cg_ok = self._newton_direction(sdt, inv_h, eta * gnorm, opt.max_cg)
+            cg_its, _ = self._newton_direction(sdt, inv_h, eta * gnorm, opt.max_cg)
             cg_total += cg_its
             slope = red.dot(self.grad, self.dirn, g.rows)
             if not (slope < 0.0):
@@ -306,9 +305,7 @@ class StressSolver:
         inv_h = 1.0 / g.h
         self._model = (self.rheology.kind, self._params)
         ops.fill_face_ghosts(self.ustar, g.walls_vec)
-        self.w_face_g.copy_from(g.w_face)
-        ops.fill_face_ghosts(self.w_face_g, g.walls_mask_vec)
-        _diag_b(g.w_stress, self.w_face_g, self.diag_b, sdt * inv_h * inv_h)
+        _diag_b(g.w_stress, g.w_face_ghosted, self.diag_b, sdt * inv_h * inv_h)
         ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.tv, 0.0,
                                      False)
         ops.fill_face_ghosts(self.tv, g.walls_vec)

@@ -108,6 +108,9 @@ def test_divergence_vanishes_in_fluid_cells(collapse, model):
     grid, solver = collapse
     dt = 0.01
     u, info = _collapse_velocity(collapse, MODELS[model], dt)
+    # the yield function f(sqrt J2) (the paper's Fig. 7): >= 0, and > 0 where the block flows
+    fq = solver.potential_cell()
+    assert fq.min() >= 0.0 and fq.max() > 0.0
     div = solver.divergence()
     wc = grid.cell_fractions()
     # the stationarity in the normal stresses sums to W_c div u: it is the residual
