@@ -14,10 +14,14 @@ from .rheology import (Rheology, newtonian, bingham, power_law, herschel_bulkley
                        paper_fluid, FLUIDS)
 from .grid import MacGrid
 from .stress_solve import StressSolver, SolverOptions, SolveInfo, SolverDivergedError
+from .shapes import Sphere, Box, Cylinder, ConeFrustum, Union
+from .simulation import Scene, SceneError, Simulation
+from .runner import run
 
 __all__ = [
     "init", "Walls", "FREE_SLIP", "NO_SLIP", "PERIODIC", "Rheology", "newtonian", "bingham",
     "power_law", "herschel_bulkley", "paper_fluid", "FLUIDS", "MacGrid", "StressSolver",
-    "SolverOptions", "SolveInfo", "SolverDivergedError",
+    "SolverOptions", "SolveInfo", "SolverDivergedError", "Sphere", "Box", "Cylinder",
+    "ConeFrustum", "Union", "Scene", "SceneError", "Simulation", "run",
 ]
 __version__ = "0.1.0"

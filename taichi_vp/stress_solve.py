@@ -119,6 +119,7 @@ class StressSolver:
         # per cell: (W f'/q, W (f''-f'/q)/q^2, gamma, W f'/q floored for the Newton matrix)
         self.coef = ti.Vector.ndarray(4, R, S)
         self.last_info = None
+        self.trace = []      # (Newton iteration, its CG count, |grad|/|B u*|, step) of a solve
 
     def set_rheology(self, rheology: Rheology) -> None:
         if not isinstance(rheology, Rheology):
@@ -218,12 +219,20 @@ class StressSolver:
         quadratic = self.rheology.kind == NEWTONIAN
 
         scale = self._prepare(sdt)
-        if scale == 0.0:
+        # stresses left where the fluid was are not unknowns now (the fluid moved)
+        _mask_stress(self.sigma, g.w_stress)
+        # |B u*| at round-off of |u*|/h: u* is a rigid motion to round-off
+        floor = 64.0 * float(np.finfo(g.np_real).eps) * inv_h * \
+            red.max_abs(self.ustar, g.rows) * math.sqrt(g.w_stress.shape[0] *
+                                                       g.w_stress.shape[1] *
+                                                       g.w_stress.shape[2] * 6)
+        if scale <= floor:
             # u* is a rigid motion compatible with the walls: sigma = 0 is the exact solution
             self.sigma.fill(0)
             self._evaluate(sdt, inv_h)
             return self._finish(SolveInfo(True, 0, 0, 0.0, 0.0, 0, 0.0,
                                           "u* is rigid: zero stress"), t0)
+        self.trace = []
         if not warm_start:
             self.sigma.fill(0)
         newton = cg_total = backtracks = 0
@@ -295,6 +304,7 @@ class StressSolver:
                     message = "line search failed to decrease Phi or the residual"
                     break
             newton += 1
+            self.trace.append((newton, cg_its, gnorm / scale, step))
             converged = gnorm <= tol * scale
         return converged, newton, cg_total, backtracks, gnorm, message
 
@@ -545,6 +555,14 @@ def _precond_gradient(grad: ti.types.ndarray(), pinv: ti.types.ndarray(),
                       d: ti.types.ndarray()):
     for I in ti.grouped(grad):
         d[I] = -pinv[I] * grad[I]
+
+
+@ti.kernel
+def _mask_stress(sig: ti.types.ndarray(), ws: ti.types.ndarray()):
+    """sigma = 0 where it is not an unknown (W_s = 0)."""
+    for I in ti.grouped(sig):
+        for s in ti.static(range(6)):
+            sig[I][s] = ti.select(ws[I][s] > 0.0, sig[I][s], 0.0)
 
 
 @ti.kernel

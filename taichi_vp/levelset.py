@@ -1,0 +1,413 @@
+"""The surface: the distance function ``phi`` from the particles, fluid fractions from ``phi``,
+and the extrapolation of face velocities into the air (METHOD.md sections 2 and 3).
+
+``phi`` lives at cell centres of a window (padded like every grid array), in m, < 0 in the
+liquid.
+
+1. Near the particles, one of three rules (:data:`PHI_RULES`):
+
+   * ``nearest`` (the paper's): phi = distance to the nearest particle centre minus r. Each
+     particle writes it into the 4^3 cells around it (an atomic min: thread order does not
+     matter).
+   * ``averaged`` (the default, after Zhu & Bridson 2005): phi = |x - xbar| - rbar, xbar the
+     (1 - s^2)^3-weighted mean of the particles within 2h of the point, particles mirrored
+     across the box walls; rbar is calibrated so a flat lattice surface sits where the
+     nearest rule puts it (:func:`calibrate_rbar`).
+   * ``closed``: the minimum of the two.
+
+   Why the default is not the paper's: PIC particles clump into streaks, the nearest rule
+   opens gaps between them and the fluid volume sum W h^3 drifts. Measured on the paper's
+   Newtonian slump to t = 0.8 s: at 16 cells, -31 % (nearest), -7.3 % (closed), -3.9 %
+   (averaged); at the paper's 50 cells, averaged: -1.1 %. (At 50 cells and t = 0.2 s the
+   nearest rule had lost 5.4 %, and 2.8 % even with r = h/2.)
+2. A cell whose six neighbours are all liquid is liquid (a hole between particles smaller
+   than a cell is not a surface).
+3. Everything else, deep liquid and far air, comes from a fast-sweeping solve of
+   ``|grad phi| = 1`` (Zhao 2005: Godunov upwind update, Gauss-Seidel in the 8 axis
+   orderings), with the cells next to the interface frozen: air cells with an exact
+   particle distance and liquid cells that touch air. Distances are capped at ``cap``.
+
+Fractions: the paper's rule ``W = clamp(1/2 - phi/h, 0, 1)`` at the cell centre, or the
+finer ``supersample`` rule: the same rule on each of s^3 sub-cells with phi interpolated
+trilinearly (an option worth measuring, after Batty & Bridson 2008).
+
+Extrapolation: ``grad u . grad phi = 0`` solved by layers. Layer l takes every face next to
+a face known after layer l-1 and sets it to the upwind average of its known neighbours,
+weighted by how much closer to the liquid they are, ``(phi_f - phi_nb)_+`` (the upwind
+discretisation of the PDE, in the order the PDE's characteristics visit the faces; ties fall
+back to the plain mean). For a plane surface it copies each value along the normal exactly.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .boundaries import PERIODIC
+from .layout import PAD, VELOCITY_OFFSET
+from . import operators as ops
+
+FRACTION_RULES = ("paper", "supersample")
+PHI_RULES = ("closed", "nearest", "averaged")
+
+vec3 = ti.math.vec3
+LIQUID_FROZEN, AIR_FROZEN, LIQUID_FREE, AIR_FREE = 0, 1, 2, 3
+
+
+@ti.func
+def _cell(phi: ti.template(), L, n, walls):
+    """phi at logical cell L, clamped into the box (wrapped on periodic axes)."""
+    for d in ti.static(range(3)):
+        if walls[2 * d] == PERIODIC:
+            L[d] = L[d] - n[d] * ti.floor(L[d] / n[d], ti.i32)
+        else:
+            L[d] = ti.math.clamp(L[d], 0, n[d] - 1)
+    return phi[L + PAD]
+
+
+@ti.kernel
+def phi_from_particles(x: ti.types.ndarray(), phi: ti.types.ndarray(), origin: vec3,
+                       h: float, r: float, cap: float, walls: ops.walls_t):
+    """Step 1: phi = cap everywhere, then min over particles of |x_c - x_p| - r in the 4^3
+    cells around each particle."""
+    n = ops._sizes(phi)
+    for I in ti.grouped(phi):
+        phi[I] = cap
+    for p in range(x.shape[0]):
+        g = (x[p] - origin) / h - 0.5
+        base = ti.floor(g, ti.i32)
+        for o in range(64):
+            L = base + ti.Vector([o % 4 - 1, (o // 4) % 4 - 1, o // 16 - 1])
+            dist = ((L.cast(float) - g).norm()) * h - r
+            for d in ti.static(range(3)):
+                if walls[2 * d] == PERIODIC:
+                    L[d] = L[d] - n[d] * ti.floor(L[d] / n[d], ti.i32)
+            inside = True
+            for d in ti.static(range(3)):
+                if L[d] < 0 or L[d] > n[d] - 1:
+                    inside = False
+            if inside:
+                ti.atomic_min(phi[L + PAD], dist)
+
+
+@ti.func
+def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), origin, h,
+                     radius, walls, mirror, box, p):
+    """Kernel sums of particle p, and of its mirror images across the box walls within
+    ``radius`` (a wall is not a surface: the fluid continues beyond it by symmetry)."""
+    n = ops._sizes(ksum)
+    for m in range(8):
+        xp = x[p]
+        use = True
+        for d in ti.static(range(3)):
+            if (m >> d) & 1:
+                lo = mirror[2 * d] == 1 and xp[d] < radius
+                hi = mirror[2 * d + 1] == 1 and xp[d] > box[d] - radius
+                if lo:
+                    xp[d] = -xp[d]
+                elif hi:
+                    xp[d] = 2.0 * box[d] - xp[d]
+                else:
+                    use = False
+        if use:
+            g = (xp - origin) / h - 0.5
+            base = ti.floor(g, ti.i32)
+            reach = ti.cast(ti.ceil(radius / h), ti.i32)
+            K = 2 * reach + 2
+            for o in range(K * K * K):
+                L = base + ti.Vector([o % K, (o // K) % K, o // (K * K)]) - reach
+                rel = (L.cast(float) - g) * h          # cell centre - particle (m)
+                s2 = rel.norm_sqr() / (radius * radius)
+                for d in ti.static(range(3)):
+                    if walls[2 * d] == PERIODIC:
+                        L[d] = L[d] - n[d] * ti.floor(L[d] / n[d], ti.i32)
+                inside = True
+                for d in ti.static(range(3)):
+                    if L[d] < 0 or L[d] > n[d] - 1:
+                        inside = False
+                if inside and s2 < 1.0:
+                    k = (1.0 - s2) ** 3
+                    ksum[L + PAD] += k
+                    kx[L + PAD] += k * rel           # weighted (x_c - x_p): no wrap issues
+
+
+@ti.kernel
+def _average_serial(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarray(),
+                    origin: vec3, h: float, radius: float, walls: ops.walls_t,
+                    mirror: ops.walls_t, box: vec3):
+    ti.loop_config(serialize=True)
+    for p in range(x.shape[0]):
+        _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p)
+
+
+@ti.kernel
+def _average_atomic(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarray(),
+                    origin: vec3, h: float, radius: float, walls: ops.walls_t,
+                    mirror: ops.walls_t, box: vec3):
+    for p in range(x.shape[0]):
+        _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p)
+
+
+@ti.kernel
+def _average_phi(ksum: ti.types.ndarray(), kx: ti.types.ndarray(), phi: ti.types.ndarray(),
+                 rbar: float, cap: float):
+    for I in ti.grouped(phi):
+        k = ksum[I]
+        phi[I] = ti.select(k > 0.0, (kx[I] / ti.max(k, 1e-300)).norm() - rbar, cap)
+
+
+@ti.kernel
+def _min_into(a: ti.types.ndarray(), out: ti.types.ndarray()):
+    for I in ti.grouped(out):
+        out[I] = ti.min(out[I], a[I])
+
+
+def phi_closed(x, phi, ksum, kx, origin, h, r, radius, rbar, cap, walls, mirror, box,
+               deterministic=True):
+    """Step 1, ``closed`` rule: the nearest-particle phi, with the gaps PIC opens between
+    clumping particles closed by the kernel-averaged field of Zhu & Bridson (2005):
+    ``phi = min(|x - x_p|min - r, |x - xbar| - rbar)``, xbar the (1 - s^2)^3-weighted mean of
+    the particles within ``radius`` of the cell centre. On a regular lattice the minimum is
+    the nearest rule exactly (``rbar`` is calibrated so the averaged surface sits at the same
+    place, :func:`calibrate_rbar`). ``mirror``: 1 on the window sides that are box walls
+    (particles are mirrored there: a wall is not a surface); ``box``: the box size (m);
+    ``ksum`` and ``kx`` are scratch."""
+    ksum.fill(0)
+    kx.fill(0)
+    if deterministic:
+        _average_serial(x, ksum, kx, origin, h, radius, walls, mirror, box)
+    else:
+        _average_atomic(x, ksum, kx, origin, h, radius, walls, mirror, box)
+    if r is None:
+        _average_phi(ksum, kx, phi, rbar, cap)
+    else:
+        phi_from_particles(x, phi, origin, h, r, cap, walls)
+        _average_phi(ksum, kx, ksum, rbar, cap)
+        _min_into(ksum, phi)
+
+
+@ti.kernel
+def _close_and_classify(phi: ti.types.ndarray(), tmp: ti.types.ndarray(),
+                        flag: ti.types.ndarray(), cap: float, h: float, walls: ops.walls_t):
+    n = ops._sizes(phi)
+    # step 2: fill holes (written to tmp, so the rule reads the particle phi only)
+    for I in ti.grouped(ti.ndrange(n[0], n[1], n[2])):
+        v = phi[I + PAD]
+        if v > 0.0:
+            enclosed = True
+            for d in ti.static(range(3)):
+                for s in ti.static((-1, 1)):
+                    L = I + s * ti.Vector.unit(3, d, ti.i32)
+                    out = L[d] < 0 or L[d] > n[d] - 1
+                    if (walls[2 * d] == PERIODIC or not out) and \
+                            _cell(phi, L, n, walls) > 0.0:
+                        enclosed = False
+            if enclosed:
+                v = -0.5 * h
+        tmp[I + PAD] = v
+    for I in ti.grouped(ti.ndrange(n[0], n[1], n[2])):
+        v = tmp[I + PAD]
+        liquid = v <= 0.0
+        touches = False
+        for d in ti.static(range(3)):
+            for s in ti.static((-1, 1)):
+                L = I + s * ti.Vector.unit(3, d, ti.i32)
+                out = L[d] < 0 or L[d] > n[d] - 1
+                if walls[2 * d] == PERIODIC or not out:
+                    if (_cell(tmp, L, n, walls) <= 0.0) != liquid:
+                        touches = True
+        f = AIR_FREE
+        if liquid:
+            f = LIQUID_FREE
+            if touches:
+                f = LIQUID_FROZEN
+        elif v < cap:
+            f = AIR_FROZEN
+        flag[I + PAD] = f
+        if f == LIQUID_FREE:
+            v = -cap
+        phi[I + PAD] = v
+
+
+@ti.func
+def _eikonal(a, b, c, h):
+    """Godunov update of |grad phi| = 1 from the upwind neighbour distances a, b, c."""
+    lo = ti.min(a, ti.min(b, c))
+    hi = ti.max(a, ti.max(b, c))
+    mid = a + b + c - lo - hi
+    x = lo + h
+    if x > mid:
+        x = 0.5 * (lo + mid + ti.sqrt(ti.max(2.0 * h * h - (lo - mid) ** 2, 0.0)))
+        if x > hi:
+            s = lo + mid + hi
+            disc = s * s - 3.0 * (lo * lo + mid * mid + hi * hi - h * h)
+            x = (s + ti.sqrt(ti.max(disc, 0.0))) / 3.0
+    return x
+
+
+@ti.kernel
+def _sweep(phi: ti.types.ndarray(), flag: ti.types.ndarray(), h: float, cap: float,
+           rounds: ti.i32, walls: ops.walls_t):
+    """Gauss-Seidel sweeps in the 8 orderings (serial: each update reads the ones before)."""
+    n = ops._sizes(phi)
+    ti.loop_config(serialize=True)
+    for it in range(8 * rounds):
+        o = it % 8
+        for ii in range(n[0]):
+            for jj in range(n[1]):
+                for kk in range(n[2]):
+                    i = ti.select(o & 1, n[0] - 1 - ii, ii)
+                    j = ti.select(o & 2, n[1] - 1 - jj, jj)
+                    k = ti.select(o & 4, n[2] - 1 - kk, kk)
+                    I = ti.Vector([i, j, k])
+                    f = flag[I + PAD]
+                    if f >= LIQUID_FREE:
+                        liquid = f == LIQUID_FREE
+                        u = ti.Vector([cap, cap, cap])
+                        for d in ti.static(range(3)):
+                            for s in ti.static((-1, 1)):
+                                L = I + s * ti.Vector.unit(3, d, ti.i32)
+                                out = L[d] < 0 or L[d] > n[d] - 1
+                                if walls[2 * d] == PERIODIC or not out:
+                                    w = _cell(phi, L, n, walls)
+                                    if (w <= 0.0) == liquid:
+                                        u[d] = ti.min(u[d], ti.abs(w))
+                        x = ti.min(_eikonal(u[0], u[1], u[2], h), cap)
+                        old = ti.abs(phi[I + PAD])
+                        if x < old:
+                            phi[I + PAD] = ti.select(liquid, -x, x)
+
+
+def redistance(phi, tmp, flag, h, cap, walls, rounds=1):
+    """Steps 2 and 3 on a phi holding step 1's particle distances."""
+    _close_and_classify(phi, tmp, flag, cap, h, walls)
+    _sweep(phi, flag, h, cap, rounds, walls)
+
+
+# ---------------------------------------------------------------------------------------
+# fluid fractions
+# ---------------------------------------------------------------------------------------
+@ti.kernel
+def fractions_paper(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: float):
+    n = ops._sizes(phi)
+    for I in ti.grouped(wc):
+        L = I - PAD
+        inside = True
+        for d in ti.static(range(3)):
+            if L[d] < 0 or L[d] > n[d] - 1:
+                inside = False
+        wc[I] = ti.select(inside, ti.math.clamp(0.5 - phi[I] / h, 0.0, 1.0), 0.0)
+
+
+@ti.kernel
+def fractions_supersample(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: float,
+                          s: ti.i32, walls: ops.walls_t):
+    n = ops._sizes(phi)
+    for I in ti.grouped(wc):
+        L = I - PAD
+        inside = True
+        for d in ti.static(range(3)):
+            if L[d] < 0 or L[d] > n[d] - 1:
+                inside = False
+        w = 0.0
+        if inside:
+            hs = h / s
+            for a, b, c in ti.ndrange(s, s, s):
+                # sub-cell centre, in cell-centre index coordinates
+                g = L.cast(float) + (ti.Vector([a, b, c]).cast(float) + 0.5) / s - 0.5
+                base = ti.floor(g, ti.i32)
+                f = g - base
+                val = 0.0
+                for p, q, t in ti.static(ti.ndrange(2, 2, 2)):
+                    wgt = (f[0] if p else 1.0 - f[0]) * (f[1] if q else 1.0 - f[1]) * \
+                          (f[2] if t else 1.0 - f[2])
+                    val += wgt * _cell(phi, base + ti.Vector([p, q, t]), n, walls)
+                w += ti.math.clamp(0.5 - val / hs, 0.0, 1.0)
+            w /= s * s * s
+        wc[I] = w
+
+
+# ---------------------------------------------------------------------------------------
+# velocity extrapolation
+# ---------------------------------------------------------------------------------------
+@ti.func
+def _face_phi(phi: ti.template(), L, c: ti.template(), n, walls):
+    return 0.5 * (_cell(phi, L - ti.Vector.unit(3, c, ti.i32), n, walls) +
+                  _cell(phi, L, n, walls))
+
+
+@ti.kernel
+def _extrapolate_layer(vel: ti.types.ndarray(), tag: ti.types.ndarray(),
+                       phi: ti.types.ndarray(), layer: ti.i32, walls: ops.walls_t) -> ti.i32:
+    """Faces with tag 0 next to faces with 0 < tag <= layer get the upwind average and tag
+    layer + 1. Returns how many faces were set."""
+    n = ops._sizes(phi)
+    count = 0
+    for I in ti.grouped(ti.ndrange(n[0] + 1, n[1] + 1, n[2] + 1)):
+        for c in ti.static(range(3)):
+            valid = True
+            for d in ti.static(range(3)):
+                if ti.static(d != c):
+                    if I[d] > n[d] - 1:
+                        valid = False
+            wall = walls[2 * c] != PERIODIC and (I[c] == 0 or I[c] == n[c])
+            dup = walls[2 * c] == PERIODIC and I[c] == n[c]
+            if valid and not wall and not dup and tag[I + PAD][c] == 0:
+                pf = _face_phi(phi, I, c, n, walls)
+                num = 0.0
+                den = 0.0
+                plain = 0.0
+                cnt = 0
+                for d in ti.static(range(3)):
+                    for s in ti.static((-1, 1)):
+                        J = I + s * ti.Vector.unit(3, d, ti.i32)
+                        if walls[2 * d] == PERIODIC:
+                            J[d] = J[d] - n[d] * ti.floor(J[d] / n[d], ti.i32)
+                        ok = J[d] >= 0 and J[d] <= n[d] - ti.select(d == c, 0, 1)
+                        if ok:
+                            t = tag[J + PAD][c]
+                            if t > 0 and t <= layer:
+                                wgt = ti.max(pf - _face_phi(phi, J, c, n, walls), 0.0)
+                                num += wgt * vel[J + PAD][c]
+                                den += wgt
+                                plain += vel[J + PAD][c]
+                                cnt += 1
+                if cnt > 0:
+                    vel[I + PAD][c] = ti.select(den > 0.0, num / ti.max(den, 1e-300),
+                                                plain / cnt)
+                    tag[I + PAD][c] = layer + 1
+                    count += 1
+    return count
+
+
+@ti.kernel
+def tag_from_weights(w: ti.types.ndarray(), tag: ti.types.ndarray(), vel: ti.types.ndarray()):
+    """tag = 1 where the face weight is > 0 (a known velocity), else 0 and vel = 0."""
+    for I in ti.grouped(w):
+        for c in ti.static(range(3)):
+            known = w[I][c] > 0.0
+            tag[I][c] = ti.select(known, 1, 0)
+            vel[I][c] = ti.select(known, vel[I][c], 0.0)
+
+
+def extrapolate(vel, tag, phi, layers, walls):
+    """Extend the faces with tag 1 by ``layers`` layers; the rest of the air is 0; then the
+    ghost faces are filled from the walls."""
+    for layer in range(1, layers + 1):
+        if _extrapolate_layer(vel, tag, phi, layer, walls) == 0:
+            break
+    ops.fill_face_ghosts(vel, walls)
+
+
+def calibrate_rbar(h: float, per_axis: int, radius: float, r: float) -> float:
+    """rbar for :func:`phi_closed`: the value that puts the surface of a flat half-space of
+    lattice particles (``per_axis`` per cell edge, outermost layer half a spacing below a cell
+    face) at distance ``r`` beyond the outermost layer, as the nearest-particle rule does."""
+    s = h / per_axis
+    m = int(np.ceil(radius / s)) + 2
+    g = np.arange(-m, m + 1) * s
+    X, Y, Z = np.meshgrid(g, g, -0.5 * s - np.arange(m + 2) * s, indexing="ij")
+    P = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
+    x = np.array([0.0, 0.0, -0.5 * s + r])
+    d2 = ((P - x) ** 2).sum(axis=1) / radius ** 2
+    k = np.maximum(0.0, 1.0 - d2) ** 3
+    xbar = (k[:, None] * P).sum(axis=0) / k.sum()
+    return float(np.linalg.norm(x - xbar))

@@ -1,0 +1,216 @@
+"""Marker particles and the Particle-In-Cell transfers (METHOD.md sections 2 and 3).
+
+Particles live in Taichi ndarrays of 3-vectors (positions ``x`` in m, box coordinates, and
+velocities ``v`` in m/s), like the grid, so one compiled kernel serves every particle count.
+The grid side of each transfer is a *window*: a MacGrid covering the fluid with a margin,
+whose cell (0, 0, 0) sits at ``origin`` (m) in the box. Kernels take the origin, so the cost
+follows the fluid, not the box.
+
+* :func:`seed` places ``k^3`` particles per cell on a regular lattice and keeps those whose
+  ball of radius ``r = h/4`` lies inside the shape (the box walls do not count as the fluid's
+  boundary), so a cone is a cone and not a staircase.
+* ``grid_to_particles``: trilinear (isoparametric hexahedron) interpolation of the face
+  velocities, ghosts included, so walls act through their ghost rules.
+* ``advect``: 2nd-order Runge-Kutta (midpoint) in sub-steps, each clamped inside the walls
+  (periodic axes wrap).
+* ``particles_to_grid``: the weighted average with the same weights; ``weights`` gets the
+  sum of weights per face (0 where no particle reaches it).
+
+Transfers are chosen by name (:data:`TRANSFERS`); PIC is the default and the only one so far.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .boundaries import PERIODIC
+from .layout import PAD, VELOCITY_OFFSET
+from . import operators as ops
+
+TRANSFERS = ("pic",)
+
+# the 26 directions of the 3x3x3 neighbourhood, as unit vectors: the ball test of seeding
+_DIRS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
+                  if (a, b, c) != (0, 0, 0)], dtype=float)
+_DIRS /= np.linalg.norm(_DIRS, axis=1)[:, None]
+
+
+def seed(shape, h: float, box, walls, per_axis: int = 3, radius: "float | None" = None):
+    """Lattice positions (N, 3) (m) inside ``shape``: ``per_axis^3`` candidates per cell, kept
+    where the ball of ``radius`` (default h/4) around them is inside the shape, tested at the
+    centre and 26 points of its surface; points of the ball beyond a non-periodic wall are
+    moved onto the wall first (a wall is not a fluid boundary)."""
+    r = 0.25 * h if radius is None else float(radius)
+    box = np.asarray(box, dtype=float)
+    lo, hi = shape.bounds()
+    n = np.rint(box / h).astype(int)
+    i0 = np.clip(np.floor(lo / h).astype(int) - 1, 0, n)
+    i1 = np.clip(np.ceil(hi / h).astype(int) + 1, 0, n)
+    axes = [(np.arange(i0[d] * per_axis, i1[d] * per_axis) + 0.5) * (h / per_axis)
+            for d in range(3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    keep = shape.sdf(pts) <= -r
+    near_wall = np.zeros(len(pts), dtype=bool)
+    lo_box, hi_box = np.zeros(3), box.copy()
+    for d in range(3):
+        if not walls.periodic(d):
+            near_wall |= (pts[:, d] < r) | (pts[:, d] > box[d] - r)
+    cand = np.where(~keep & near_wall & (shape.sdf(pts) <= 0))[0]
+    if len(cand):
+        p = pts[cand]
+        ok = np.ones(len(cand), dtype=bool)
+        tol = 1e-9 * h
+        for e in _DIRS:
+            y = p + r * e
+            for d in range(3):
+                if not walls.periodic(d):
+                    y[:, d] = np.clip(y[:, d], lo_box[d], hi_box[d])
+            ok &= shape.sdf(y) <= tol
+        keep[cand[ok]] = True
+    return pts[keep]
+
+
+# ---------------------------------------------------------------------------------------
+# kernels
+# ---------------------------------------------------------------------------------------
+vec3 = ti.math.vec3
+
+
+@ti.func
+def _interp(vel: ti.template(), xl, inv_h, c: ti.template()):
+    """Trilinear interpolation of face component c at local position xl (m)."""
+    n = ops._sizes(vel)
+    g = xl * inv_h - ti.Vector(VELOCITY_OFFSET[c])
+    base = ti.floor(g, ti.i32)
+    for d in ti.static(range(3)):
+        base[d] = ti.math.clamp(base[d], -PAD, n[d] + PAD - 1)
+    f = g - base
+    acc = 0.0 * vel[base + PAD][c]
+    for a, b, e in ti.static(ti.ndrange(2, 2, 2)):
+        wgt = (f[0] if a else 1.0 - f[0]) * (f[1] if b else 1.0 - f[1]) * \
+              (f[2] if e else 1.0 - f[2])
+        acc += wgt * vel[base + PAD + ti.Vector([a, b, e])][c]
+    return acc
+
+
+@ti.func
+def _velocity(vel: ti.template(), xl, inv_h):
+    return ti.Vector([_interp(vel, xl, inv_h, 0), _interp(vel, xl, inv_h, 1),
+                      _interp(vel, xl, inv_h, 2)])
+
+
+@ti.func
+def _keep_inside(x, box, walls, eps):
+    for d in ti.static(range(3)):
+        if walls[2 * d] == PERIODIC:
+            x[d] = x[d] - box[d] * ti.floor(x[d] / box[d])
+        else:
+            x[d] = ti.math.clamp(x[d], eps, box[d] - eps)
+    return x
+
+
+@ti.kernel
+def grid_to_particles(x: ti.types.ndarray(), v: ti.types.ndarray(), vel: ti.types.ndarray(),
+                      origin: vec3, inv_h: float):
+    """v_p = the grid velocity interpolated at x_p (vel: window faces, ghosts filled)."""
+    for p in range(x.shape[0]):
+        v[p] = _velocity(vel, x[p] - origin, inv_h)
+
+
+@ti.kernel
+def advect(x: ti.types.ndarray(), vel: ti.types.ndarray(), origin: vec3, inv_h: float,
+           dt: float, substeps: ti.i32, box: vec3, walls: ops.walls_t, eps: float):
+    """Move particles through the frozen grid velocity by midpoint RK2, ``substeps`` steps of
+    dt/substeps, each kept inside the walls."""
+    ds = dt / substeps
+    for p in range(x.shape[0]):
+        xp = x[p]
+        for _ in range(substeps):
+            k1 = _velocity(vel, xp - origin, inv_h)
+            xm = _keep_inside(xp + 0.5 * ds * k1, box, walls, eps)
+            k2 = _velocity(vel, xm - origin, inv_h)
+            xp = _keep_inside(xp + ds * k2, box, walls, eps)
+        x[p] = xp
+
+
+@ti.func
+def _wrap(L, n, walls):
+    for d in ti.static(range(3)):
+        if walls[2 * d] == PERIODIC:
+            L[d] = L[d] - n[d] * ti.floor(L[d] / n[d], ti.i32)
+    return L
+
+
+@ti.func
+def _scatter(x: ti.template(), v: ti.template(), acc: ti.template(), wsum: ti.template(),
+             origin, inv_h, walls, p):
+    n = ops._sizes(acc)
+    for c in ti.static(range(3)):
+        g = (x[p] - origin) * inv_h - ti.Vector(VELOCITY_OFFSET[c])
+        base = ti.floor(g, ti.i32)
+        f = g - base
+        for a, b, e in ti.static(ti.ndrange(2, 2, 2)):
+            wgt = (f[0] if a else 1.0 - f[0]) * (f[1] if b else 1.0 - f[1]) * \
+                  (f[2] if e else 1.0 - f[2])
+            L = _wrap(base + ti.Vector([a, b, e]), n, walls)
+            inside = True
+            for d in ti.static(range(3)):
+                if L[d] < -PAD or L[d] > n[d] + PAD:
+                    inside = False
+            if inside:
+                acc[L + PAD][c] += wgt * v[p][c]
+                wsum[L + PAD][c] += wgt
+
+
+@ti.kernel
+def _p2g_serial(x: ti.types.ndarray(), v: ti.types.ndarray(), acc: ti.types.ndarray(),
+                wsum: ti.types.ndarray(), origin: vec3, inv_h: float, walls: ops.walls_t):
+    ti.loop_config(serialize=True)
+    for p in range(x.shape[0]):
+        _scatter(x, v, acc, wsum, origin, inv_h, walls, p)
+
+
+@ti.kernel
+def _p2g_atomic(x: ti.types.ndarray(), v: ti.types.ndarray(), acc: ti.types.ndarray(),
+                wsum: ti.types.ndarray(), origin: vec3, inv_h: float, walls: ops.walls_t):
+    for p in range(x.shape[0]):
+        _scatter(x, v, acc, wsum, origin, inv_h, walls, p)
+
+
+@ti.kernel
+def _normalise(acc: ti.types.ndarray(), wsum: ti.types.ndarray(), vel: ti.types.ndarray(),
+               known: ti.types.ndarray(), walls: ops.walls_t):
+    n = ops._sizes(acc)
+    for I in ti.grouped(acc):
+        L = I - PAD
+        for c in ti.static(range(3)):
+            w = wsum[I][c]
+            hit = w > 1e-12
+            on_wall = (walls[2 * c] != PERIODIC) and (L[c] == 0 or L[c] == n[c])
+            vel[I][c] = ti.select(hit and not on_wall, acc[I][c] / ti.max(w, 1e-12), 0.0)
+            known[I][c] = ti.select(hit and not on_wall, 1, 0)
+
+
+def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, deterministic=True):
+    """The weighted average of particle velocities on the window's faces into ``vel``;
+    ``known`` = 1 where some particle reached the face (wall-normal faces are 0 and unknown).
+    ``deterministic`` sums in particle order (bit-reproducible); else atomics (GPU)."""
+    acc.fill(0)
+    wsum.fill(0)
+    if deterministic:
+        _p2g_serial(x, v, acc, wsum, origin, inv_h, walls)
+    else:
+        _p2g_atomic(x, v, acc, wsum, origin, inv_h, walls)
+    _normalise(acc, wsum, vel, known, walls)
+
+
+@ti.kernel
+def speed_max(v: ti.types.ndarray()) -> float:
+    m = 0.0
+    for p in range(v.shape[0]):
+        ti.atomic_max(m, v[p].norm())
+    return m
+
+
+def particle_radius(h: float) -> float:
+    """r = h/4 (the paper's)."""
+    return 0.25 * h

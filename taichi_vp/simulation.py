@@ -1,0 +1,554 @@
+"""Scenes and the free-surface time loop (METHOD.md section 2).
+
+A :class:`Scene` says what to simulate (box, resolution, shapes, fluid, walls, gravity, times);
+a :class:`Simulation` runs it. One step of size dt:
+
+1. advection by PIC: grid -> particles, midpoint RK2 in ``substeps`` sub-steps, particles ->
+   grid as the weighted average;
+2. the surface from the particles (phi, fast sweeping) and the fluid fractions from phi;
+3. the P2G velocity extrapolated to faces no particle reached, then the body force
+   ``u* = u + g dt``;
+4. the stress solve (min-max problem, :mod:`taichi_vp.stress_solve`);
+5. the new velocity extrapolated into the air, for the next advection.
+
+dt obeys the CFL condition ``(max|u| + |g| dt) dt <= C h`` and lands on every output frame.
+
+Everything on the grid is done on a *window*: the cells within a margin of the particles,
+clipped to the box (whole axes where periodic). Its sides inside the box see only air, so
+their kind does not matter. The window grows (with some slack) as the fluid spreads and
+shrinks when it is much too big, so the cost follows the fluid, not the box.
+"""
+
+import difflib
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+from . import backend
+from . import levelset as ls
+from . import particles as pt
+from .boundaries import FREE_SLIP, KIND_CODES, SIDES, Walls, PERIODIC
+from .grid import MacGrid
+from .layout import PAD, CELL_OFFSET
+from .rheology import Rheology
+from .shapes import Shape, Union
+from .stress_solve import StressSolver, SolverOptions
+from . import operators as ops
+
+
+class SceneError(ValueError):
+    """A scene parameter is wrong: the message says which and why."""
+
+
+_DEFAULTS = dict(
+    box=None,                 # (Lx, Ly, Lz) m
+    resolution=None,          # cells along the longest box edge
+    shapes=None,              # a Shape, or a list of them (their union)
+    fluid=None,               # a Rheology
+    density=None,             # kg/m^3
+    walls=None,               # {"x-": "symmetry", ...}; unnamed sides free_slip
+    gravity=(0.0, 0.0, -9.8), # m/s^2
+    t_end=None,               # s
+    frame_dt=None,            # s between output frames (default t_end / 20)
+    cfl=1.0,                  # C in max|u| dt <= C h
+    substeps=5,               # RK2 sub-steps of the advection
+    particles_per_axis=3,     # 3 -> 27 particles per cell
+    transfer="pic",
+    fraction_rule="paper",    # or "supersample"
+    phi_rule="averaged",      # or "closed", "nearest" (the paper's)
+    supersample=2,            # sub-cells per axis of the supersample rule
+    solver=None,              # SolverOptions (default tol 1e-4, on_failure "ignore")
+    name="scene",
+)
+_REQUIRED = ("box", "resolution", "shapes", "fluid", "density", "t_end")
+
+
+class Scene:
+    """What to simulate. Keywords (SI units): ``box``, ``resolution`` (cells along the
+    longest edge), ``shapes``, ``fluid`` (a :class:`Rheology`), ``density``, ``walls``
+    (``{side: kind}``, sides ``x- x+ y- y+ z- z+``, kinds ``free_slip``, ``no_slip``,
+    ``periodic``, ``symmetry``; unnamed sides are free-slip), ``gravity``, ``t_end``,
+    ``frame_dt``, ``cfl``, ``substeps``, ``particles_per_axis``, ``transfer``,
+    ``fraction_rule``, ``supersample``, ``phi_rule``, ``solver``, ``name``.
+
+    A shape may cross a symmetry plane (its mirror image is the rest of the fluid) but no
+    other wall. Every parameter is checked here; a wrong one raises :class:`SceneError`."""
+
+    def __init__(self, **params):
+        for key in params:
+            if key not in _DEFAULTS:
+                near = difflib.get_close_matches(key, list(_DEFAULTS), n=1)
+                hint = f"; did you mean {near[0]!r}?" if near else ""
+                raise SceneError(f"unknown scene parameter {key!r}{hint}")
+        missing = [k for k in _REQUIRED if params.get(k) is None]
+        if missing:
+            raise SceneError(f"scene parameter(s) missing: {', '.join(missing)}")
+        p = {**_DEFAULTS, **params}
+        self.name = str(p["name"])
+        box = np.asarray(p["box"], dtype=float)
+        if box.shape != (3,) or not np.all(np.isfinite(box)) or np.any(box <= 0):
+            raise SceneError(f"box must be three edge lengths > 0 m, got {p['box']!r}")
+        self.box = box
+        res = p["resolution"]
+        if not (isinstance(res, (int, np.integer)) and res >= 4):
+            raise SceneError(f"resolution must be a whole number of cells >= 4, got {res!r}")
+        self.resolution = int(res)
+        self.h = float(box.max() / res)
+        cells = box / self.h
+        if np.any(np.abs(cells - np.rint(cells)) > 1e-6):
+            raise SceneError(f"box edges {box.tolist()} m are not whole numbers of cells of "
+                             f"h = {self.h:g} m (resolution {res} along the longest edge)")
+        self.cells = tuple(int(c) for c in np.rint(cells))
+        self.walls, self.symmetry = _walls(p["walls"])
+        for d in range(3):
+            if self.walls.periodic(d) and self.cells[d] < 4:
+                raise SceneError(f"a periodic axis needs at least 4 cells ({'xyz'[d]})")
+        for d in range(3):
+            if f"{'xyz'[d]}-" in self.symmetry and f"{'xyz'[d]}+" in self.symmetry:
+                raise SceneError(f"at most one symmetry plane per axis ({'xyz'[d]})")
+        self.shape = self._shape(p["shapes"])
+        if not isinstance(p["fluid"], Rheology):
+            raise SceneError("fluid must be a taichi_vp.Rheology (e.g. vp.bingham(50, 500))")
+        self.fluid = p["fluid"]
+        self.density = _positive("density", p["density"], "kg/m^3")
+        g = np.asarray(p["gravity"], dtype=float)
+        if g.shape == ():
+            g = np.array([0.0, 0.0, -float(g)])
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise SceneError(f"gravity must be a finite 3-vector (m/s^2), got {p['gravity']!r}")
+        self.gravity = g
+        self.t_end = _positive("t_end", p["t_end"], "s")
+        self.frame_dt = (self.t_end / 20.0 if p["frame_dt"] is None
+                         else _positive("frame_dt", p["frame_dt"], "s"))
+        self.cfl = _positive("cfl", p["cfl"], "")
+        if self.cfl > 8:
+            raise SceneError(f"cfl = {self.cfl:g} > 8: particles would skip the extrapolated "
+                             f"band; use cfl <= 8")
+        self.substeps = _count("substeps", p["substeps"], 1, 100)
+        self.particles_per_axis = _count("particles_per_axis", p["particles_per_axis"], 1, 6)
+        if p["transfer"] not in pt.TRANSFERS:
+            raise SceneError(f"transfer must be one of {pt.TRANSFERS}, got {p['transfer']!r}")
+        self.transfer = p["transfer"]
+        if p["fraction_rule"] not in ls.FRACTION_RULES:
+            raise SceneError(f"fraction_rule must be one of {ls.FRACTION_RULES}, "
+                             f"got {p['fraction_rule']!r}")
+        self.fraction_rule = p["fraction_rule"]
+        if p["phi_rule"] not in ls.PHI_RULES:
+            raise SceneError(f"phi_rule must be one of {ls.PHI_RULES}, got {p['phi_rule']!r}")
+        self.phi_rule = p["phi_rule"]
+        self.supersample = _count("supersample", p["supersample"], 1, 8)
+        opts = p["solver"]
+        if opts is None:
+            opts = SolverOptions(tol=1e-4, max_newton=30, on_failure="ignore")
+        if not isinstance(opts, SolverOptions):
+            raise SceneError("solver must be a taichi_vp.SolverOptions")
+        self.solver = opts
+
+    @property
+    def mirror_factor(self) -> int:
+        """How many copies of the modelled domain make the whole fluid (2 per symmetry plane)."""
+        return 2 ** len(self.symmetry)
+
+    def _shape(self, shapes) -> Shape:
+        if isinstance(shapes, Shape):
+            shape = shapes
+        else:
+            try:
+                parts = list(shapes)
+            except TypeError:
+                raise SceneError(f"shapes must be a Shape or a list of shapes, got {shapes!r}")
+            if not parts or not all(isinstance(s, Shape) for s in parts):
+                raise SceneError("shapes must be a non-empty list of taichi_vp.shapes.Shape")
+            shape = parts[0] if len(parts) == 1 else Union(*parts)
+        lo, hi = shape.bounds()
+        tol = 1e-9 * self.h
+        for d in range(3):
+            if hi[d] <= tol or lo[d] >= self.box[d] - tol:
+                raise SceneError(f"shape {shape!r} lies outside the box along {'xyz'[d]} "
+                                 f"(box 0 .. {self.box[d]:g} m)")
+            for side, beyond in ((f"{'xyz'[d]}-", lo[d] < -tol),
+                                 (f"{'xyz'[d]}+", hi[d] > self.box[d] + tol)):
+                if beyond and side not in self.symmetry:
+                    raise SceneError(
+                        f"shape {shape!r} crosses the {side} wall of the box (0 .. "
+                        f"{self.box[d]:g} m along {'xyz'[d]}); only a symmetry plane may cut "
+                        f"a shape")
+        return shape
+
+    def describe(self) -> str:
+        return (f"{self.name}: box {self.box.tolist()} m, {self.cells} cells of "
+                f"{self.h * 1000:g} mm, {self.fluid.describe()}, rho {self.density:g} kg/m^3, "
+                f"t_end {self.t_end:g} s")
+
+
+def _positive(name, value, unit):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise SceneError(f"{name} must be a number > 0 {unit}, got {value!r}")
+    if not (math.isfinite(v) and v > 0):
+        raise SceneError(f"{name} must be > 0 {unit}, got {value!r}")
+    return v
+
+
+def _count(name, value, lo, hi):
+    if not (isinstance(value, (int, np.integer)) and lo <= value <= hi):
+        raise SceneError(f"{name} must be a whole number in [{lo}, {hi}], got {value!r}")
+    return int(value)
+
+
+def _walls(spec):
+    if spec is None:
+        return Walls(), ()
+    if isinstance(spec, Walls):
+        return spec, ()
+    if not isinstance(spec, dict):
+        raise SceneError("walls must be a dict {side: kind}, e.g. {'x-': 'symmetry'}")
+    kinds = [FREE_SLIP] * 6
+    symmetry = []
+    for side, kind in spec.items():
+        if side not in SIDES:
+            near = difflib.get_close_matches(str(side), SIDES, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise SceneError(f"unknown wall side {side!r}{hint} (sides: {', '.join(SIDES)})")
+        if kind not in KIND_CODES:
+            near = difflib.get_close_matches(str(kind), list(KIND_CODES), n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise SceneError(f"wall {side}: unknown kind {kind!r}{hint}")
+        kinds[SIDES.index(side)] = KIND_CODES[kind]
+        if kind == "symmetry":
+            symmetry.append(side)
+    try:
+        return Walls(tuple(kinds)), tuple(symmetry)
+    except ValueError as e:
+        raise SceneError(str(e)) from None
+
+
+# ---------------------------------------------------------------------------------------
+# the run
+# ---------------------------------------------------------------------------------------
+@dataclass
+class StepInfo:
+    step: int
+    t: float
+    dt: float
+    max_speed: float
+    newton: int
+    cg: int
+    converged: bool
+    residual: float
+    message: str
+    window: tuple
+
+
+@dataclass
+class _Window:
+    lo: np.ndarray        # first cell of the window in the box
+    n: tuple
+    grid: MacGrid
+    solver: StressSolver
+    phi: object
+    tmp: object
+    flag: object
+    acc: object
+    wsum: object
+    tag: object
+    u_adv: object         # the advected (P2G) velocity on faces, extrapolated
+    u_mid: object         # the mean velocity the particles move through
+    mirror: object        # 1 on the window sides that are box walls
+
+    def origin(self, h):
+        return ti.Vector([float(self.lo[d] * h) for d in range(3)])
+
+
+SPLIT_STEPS = ("advection", "surface", "body_force", "stress_solve", "extrapolation", "output")
+
+
+@dataclass
+class RunTotals:
+    steps: int = 0
+    newton: int = 0
+    cg: int = 0
+    failures: int = 0
+    windows: int = 0
+    time: dict = field(default_factory=lambda: {k: 0.0 for k in SPLIT_STEPS})
+
+
+class Simulation:
+    """Runs a :class:`Scene`. ``step()`` advances one step; ``run_to(t)`` to a time.
+
+    Fields for callbacks: ``positions()``, ``velocities()`` (particles, m and m/s),
+    ``phi()``, ``fractions()``, ``pressure()``, ``potential()`` (cell arrays on the window,
+    with ``window_origin()``), ``volume()``, ``kinetic_energy()``, ``max_speed()``.
+    """
+
+    def __init__(self, scene: Scene):
+        if not isinstance(scene, Scene):
+            raise TypeError("Simulation needs a taichi_vp.Scene")
+        self.scene = sc = scene
+        self.h = sc.h
+        self.inv_h = 1.0 / sc.h
+        self.radius = pt.particle_radius(sc.h)
+        self.layers = max(3, math.ceil(sc.cfl) + 2)
+        self.margin = self.layers + 2
+        self.cap = (self.layers + 3) * sc.h
+        self.kernel_radius = 2.0 * sc.h
+        self.rbar = ls.calibrate_rbar(sc.h, sc.particles_per_axis, self.kernel_radius,
+                                      self.radius)
+        self.walls_vec = ti.Vector(list(sc.walls.kinds), dt=ti.i32)
+        self.box_vec = ti.Vector([float(b) for b in sc.box])
+        self.deterministic = backend.current()["arch"] == "cpu"
+        seeds = pt.seed(sc.shape, sc.h, sc.box, sc.walls, sc.particles_per_axis, self.radius)
+        if len(seeds) == 0:
+            raise SceneError(f"no particle fits inside {sc.shape!r} at h = {sc.h:g} m; "
+                             f"raise the resolution")
+        R = backend.real()
+        self.count = len(seeds)
+        self.positions_initial = seeds.copy()
+        self.x = ti.Vector.ndarray(3, R, self.count)
+        self.v = ti.Vector.ndarray(3, R, self.count)
+        self.x.from_numpy(seeds.astype(backend.numpy_real()))
+        self.v.fill(0)
+        self.t = 0.0
+        self.step_count = 0
+        self.totals = RunTotals()
+        self.last = None
+        self.win = None
+        self._choose_window()
+        self._particles_to_grid()
+        self._surface()
+        ls.extrapolate(self.win.u_adv, self.win.tag, self.win.phi, self.layers,
+                       self.win.grid.walls_vec)
+        self.volume_initial = self.volume()
+        self.shape_volume = sc.shape.volume
+
+    # -- the window ------------------------------------------------------------------------
+    def _needed(self):
+        xs = self.x.to_numpy()
+        lo = np.floor(xs.min(axis=0) * self.inv_h).astype(int) - self.margin
+        hi = np.floor(xs.max(axis=0) * self.inv_h).astype(int) + 1 + self.margin
+        N = np.array(self.scene.cells)
+        for d in range(3):
+            if self.scene.walls.periodic(d):
+                lo[d], hi[d] = 0, N[d]
+        return np.clip(lo, 0, N), np.clip(hi, 0, N)
+
+    def _choose_window(self):
+        lo, hi = self._needed()
+        w = self.win
+        if w is not None:
+            wlo, whi = w.lo, w.lo + np.array(w.n)
+            fits = np.all(wlo <= lo) and np.all(whi >= hi)
+            too_big = np.prod(whi - wlo) > 2.5 * np.prod(hi - lo)
+            if fits and not too_big:
+                return False
+        N = np.array(self.scene.cells)
+        slack = 4
+        lo = np.clip(lo - slack, 0, N)
+        hi = np.clip(hi + slack, 0, N)
+        for d in range(3):
+            if self.scene.walls.periodic(d):
+                lo[d], hi[d] = 0, N[d]
+        n = tuple(int(v) for v in hi - lo)
+        kinds = list(self.scene.walls.kinds)
+        for d in range(3):
+            if lo[d] > 0:
+                kinds[2 * d] = FREE_SLIP
+            if hi[d] < N[d]:
+                kinds[2 * d + 1] = FREE_SLIP
+        grid = MacGrid(n, self.h, Walls(tuple(kinds)))
+        mirror = [0] * 6
+        for d in range(3):
+            if not self.scene.walls.periodic(d):
+                mirror[2 * d] = int(lo[d] == 0)
+                mirror[2 * d + 1] = int(hi[d] == N[d])
+        solver = StressSolver(grid, self.scene.fluid, self.scene.density, self.scene.solver)
+        S, R = grid.storage, grid.real
+        new = _Window(lo.copy(), n, grid, solver, ti.ndarray(R, S), ti.ndarray(R, S),
+                      ti.ndarray(ti.i32, S), ti.Vector.ndarray(3, R, S),
+                      ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, ti.i32, S),
+                      ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, R, S),
+                      ti.Vector(mirror, dt=ti.i32))
+        if w is not None:
+            _copy_overlap(w.solver.sigma, w.lo, w.n, new.solver.sigma, new.lo, new.n)
+        self.win = new
+        self.totals.windows += 1
+        return True
+
+    # -- the split steps -----------------------------------------------------------------
+    def _surface(self):
+        w, sc = self.win, self.scene
+        origin = w.origin(self.h)
+        if sc.phi_rule in ("closed", "averaged"):
+            r = self.radius if sc.phi_rule == "closed" else None
+            ls.phi_closed(self.x, w.phi, w.tmp, w.acc, origin, self.h, r, self.kernel_radius,
+                          self.rbar, self.cap, w.grid.walls_vec, w.mirror, self.box_vec,
+                          self.deterministic)
+        else:
+            ls.phi_from_particles(self.x, w.phi, origin, self.h, self.radius, self.cap,
+                                  w.grid.walls_vec)
+        ls.redistance(w.phi, w.tmp, w.flag, self.h, self.cap, w.grid.walls_vec)
+        if sc.fraction_rule == "paper":
+            ls.fractions_paper(w.phi, w.grid.w_cell, self.h)
+        else:
+            ls.fractions_supersample(w.phi, w.grid.w_cell, self.h, sc.supersample,
+                                     w.grid.walls_vec)
+        w.grid.rebuild_masks()
+
+    def _choose_dt(self, umax, t_target):
+        g = float(np.linalg.norm(self.scene.gravity))
+        C, h = self.scene.cfl, self.h
+        if g > 0:
+            dt = (-umax + math.sqrt(umax * umax + 4.0 * g * C * h)) / (2.0 * g)
+        else:
+            dt = C * h / umax if umax > 0 else math.inf
+        remaining = t_target - self.t
+        if dt >= remaining:
+            return remaining
+        return remaining / math.ceil(remaining / dt)   # equal steps that land on the frame
+
+    def step(self, t_target: "float | None" = None) -> StepInfo:
+        """One step, no further than ``t_target`` (default: the end time)."""
+        sc = self.scene
+        t_target = sc.t_end if t_target is None else t_target
+        if not t_target > self.t:
+            raise ValueError(f"t_target {t_target!r} s is not after t = {self.t!r} s")
+        tm = self.totals.time
+        w = self.win
+        origin = w.origin(self.h)
+        umax = pt.speed_max(self.v)
+        if not math.isfinite(umax):
+            raise FloatingPointError(f"step {self.step_count + 1}: particle velocity is not "
+                                     f"finite at t = {self.t:.6g} s")
+        dt = self._choose_dt(umax, t_target)
+        t0 = time.perf_counter()
+        # body force on the advected velocity, then the stress solve
+        g = sc.gravity * dt
+        _body_force(w.u_adv, w.solver.ustar, ti.Vector([float(c) for c in g]),
+                    w.grid.walls_vec)
+        ti.sync()
+        t1 = time.perf_counter()
+        info = w.solver.solve(dt)
+        ti.sync()
+        t2 = time.perf_counter()
+        ls.tag_from_weights(w.grid.w_face, w.tag, w.solver.vel)
+        ls.extrapolate(w.solver.vel, w.tag, w.phi, self.layers, w.grid.walls_vec)
+        ti.sync()
+        t3 = time.perf_counter()
+        # advection: particles take the new velocity (PIC) and move through the mean of the
+        # velocity before and after the force steps (exact for a uniform acceleration)
+        _mean(w.u_adv, w.solver.vel, w.u_mid)
+        pt.grid_to_particles(self.x, self.v, w.solver.vel, origin, self.inv_h)
+        pt.advect(self.x, w.u_mid, origin, self.inv_h, dt, sc.substeps, self.box_vec,
+                  self.walls_vec, 1e-6 * self.h)
+        self._choose_window()
+        self._particles_to_grid()
+        ti.sync()
+        t4 = time.perf_counter()
+        self._surface()
+        ti.sync()
+        t5 = time.perf_counter()
+        w = self.win
+        ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec)
+        ti.sync()
+        t6 = time.perf_counter()
+        tm["body_force"] += t1 - t0
+        tm["stress_solve"] += t2 - t1
+        tm["extrapolation"] += (t3 - t2) + (t6 - t5)
+        tm["advection"] += t4 - t3
+        tm["surface"] += t5 - t4
+        self.t = t_target if abs(t_target - (self.t + dt)) <= 1e-12 * max(1.0, t_target) \
+            else self.t + dt
+        self.step_count += 1
+        tot = self.totals
+        tot.steps += 1
+        tot.newton += info.newton_iterations
+        tot.cg += info.cg_iterations
+        tot.failures += 0 if info.converged else 1
+        self.last = StepInfo(self.step_count, self.t, dt, umax, info.newton_iterations,
+                             info.cg_iterations, info.converged, info.residual, info.message,
+                             tuple(int(v) for v in w.n))
+        return self.last
+
+    def _particles_to_grid(self):
+        w = self.win
+        pt.particles_to_grid(self.x, self.v, w.acc, w.wsum, w.u_adv, w.tag, w.origin(self.h),
+                             self.inv_h, w.grid.walls_vec, self.deterministic)
+
+    def run_to(self, t: float):
+        while self.t < t - 1e-12 * max(1.0, t):
+            self.step(t)
+
+    # -- what callbacks and outputs read -------------------------------------------------
+    def positions(self) -> np.ndarray:
+        return self.x.to_numpy().astype(float)
+
+    def velocities(self) -> np.ndarray:
+        return self.v.to_numpy().astype(float)
+
+    def window_origin(self) -> np.ndarray:
+        return self.win.lo * self.h
+
+    def phi(self) -> np.ndarray:
+        return self.win.grid.unpad(self.win.phi.to_numpy(), CELL_OFFSET).astype(float)
+
+    def fractions(self) -> np.ndarray:
+        return self.win.grid.cell_fractions().astype(float)
+
+    def pressure(self) -> np.ndarray:
+        return self.win.solver.pressure().astype(float)
+
+    def potential(self) -> np.ndarray:
+        """f(sqrt J2) (Pa/s) at the window's cells: 0 where the fluid is unyielded."""
+        return self.win.solver.potential_cell().astype(float)
+
+    def face_velocity_weights(self):
+        return self.win.grid.face_weights(), self.win.solver.velocity()
+
+    def volume(self) -> float:
+        """Fluid volume sum W_c h^3 (m^3) of the whole fluid (mirror images included)."""
+        return float(self.fractions().sum()) * self.h ** 3 * self.scene.mirror_factor
+
+    def kinetic_energy(self) -> float:
+        """1/2 rho sum W_f u_f^2 h^3 (J) over the velocity unknowns, whole fluid."""
+        ws, us = self.face_velocity_weights()
+        e = sum(float((wf * uf.astype(float) ** 2).sum()) for wf, uf in zip(ws, us))
+        return 0.5 * self.scene.density * e * self.h ** 3 * self.scene.mirror_factor
+
+    def max_speed(self) -> float:
+        """Largest particle speed (m/s)."""
+        return float(pt.speed_max(self.v))
+
+
+def _copy_overlap(src, src_lo, src_n, dst, dst_lo, dst_n):
+    """Copy the overlapping cells of two windows' padded arrays (box cell coordinates)."""
+    a, b = src.to_numpy(), dst.to_numpy()
+    lo = np.maximum(src_lo, dst_lo) - PAD
+    hi = np.minimum(src_lo + np.array(src_n), dst_lo + np.array(dst_n)) + PAD + 1
+    if np.any(hi <= lo):
+        return
+    s = tuple(slice(lo[d] - src_lo[d] + PAD, hi[d] - src_lo[d] + PAD) for d in range(3))
+    t = tuple(slice(lo[d] - dst_lo[d] + PAD, hi[d] - dst_lo[d] + PAD) for d in range(3))
+    b[t] = a[s]
+    dst.from_numpy(b)
+
+
+@ti.kernel
+def _body_force(u_adv: ti.types.ndarray(), ustar: ti.types.ndarray(), gdt: ti.math.vec3,
+                walls: ops.walls_t):
+    """u* = u_adv + g dt on every face but the wall-normal ones (0)."""
+    n = ops._sizes(ustar)
+    for I in ti.grouped(ustar):
+        L = I - PAD
+        for c in ti.static(range(3)):
+            on_wall = walls[2 * c] != PERIODIC and (L[c] == 0 or L[c] == n[c])
+            ustar[I][c] = ti.select(on_wall, 0.0, u_adv[I][c] + gdt[c])
+
+
+@ti.kernel
+def _mean(a: ti.types.ndarray(), b: ti.types.ndarray(), out: ti.types.ndarray()):
+    for I in ti.grouped(out):
+        out[I] = 0.5 * (a[I] + b[I])

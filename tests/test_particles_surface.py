@@ -1,0 +1,189 @@
+"""Seeding, PIC transfers, the distance function, fractions and the velocity extrapolation."""
+
+import numpy as np
+import pytest
+import taichi as ti
+
+import taichi_vp as vp
+from taichi_vp import levelset as ls
+from taichi_vp import particles as pt
+from taichi_vp.layout import PAD, VELOCITY_OFFSET, logical_extent
+
+
+def _window(n, h, walls=None):
+    grid = vp.MacGrid(n, h, walls or vp.Walls())
+    S = grid.storage
+    arrays = dict(phi=ti.ndarray(ti.f64, S), tmp=ti.ndarray(ti.f64, S),
+                  flag=ti.ndarray(ti.i32, S), acc=ti.Vector.ndarray(3, ti.f64, S),
+                  wsum=ti.Vector.ndarray(3, ti.f64, S), tag=ti.Vector.ndarray(3, ti.i32, S),
+                  vel=ti.Vector.ndarray(3, ti.f64, S))
+    return grid, arrays
+
+
+def _to_ti(a):
+    x = ti.Vector.ndarray(3, ti.f64, len(a))
+    x.from_numpy(np.asarray(a, dtype=np.float64))
+    return x
+
+
+ORIGIN = ti.Vector([0.0, 0.0, 0.0])
+
+
+def test_seeding_follows_the_shape_not_the_cells():
+    """A cone's particles: 27 per cell of its volume less the inset (r times the free
+    surface's area, 7 % here), every
+    one at least r = h/4 inside the cone's free boundary, none beyond the axis planes."""
+    h = 0.01
+    cone = vp.ConeFrustum((0.0, 0.0, 0.0), 0.1, 0.05, 0.3)
+    walls = vp.Walls()
+    x = pt.seed(cone, h, (0.5, 0.5, 0.5), walls)
+    quarter = cone.volume / 4
+    free_area = (np.pi * 0.15 * np.hypot(0.05, 0.3) + np.pi * 0.05 ** 2) / 4
+    inset = quarter - 0.25 * h * free_area
+    assert abs(len(x) / (27 * inset / h ** 3) - 1) < 0.01
+    assert x.min() > 0
+    # inset: the ball of radius h/4 is inside the cone wherever it is inside the box
+    d = cone.sdf(x)
+    away = (x[:, 0] > 0.25 * h) & (x[:, 1] > 0.25 * h) & (x[:, 2] > 0.25 * h)
+    assert d[away].max() <= -0.25 * h + 1e-12
+    # the lattice rows on the floor and the symmetry planes are kept (a wall is not a surface)
+    assert x[:, 2].min() < 0.25 * h and x[:, 0].min() < 0.25 * h
+
+
+def test_trilinear_transfers_reproduce_linear_fields():
+    """G2P of a linear face field is exact; P2G of a uniform velocity is that velocity."""
+    h = 0.1
+    grid, a = _window((6, 6, 6), h)
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3, 3))
+    faces = []
+    for c in range(3):
+        ext = logical_extent(VELOCITY_OFFSET[c], grid.n)
+        idx = np.stack(np.meshgrid(*[np.arange(e) for e in ext], indexing="ij"), -1)
+        pos = (idx + np.array(VELOCITY_OFFSET[c])) * h
+        faces.append(pos @ A[c])
+    vel = grid.faces_to_padded(*faces)
+    a["vel"].from_numpy(vel)
+    xs = rng.uniform(0.1, 0.5, size=(50, 3))
+    x, v = _to_ti(xs), _to_ti(np.zeros((50, 3)))
+    pt.grid_to_particles(x, v, a["vel"], ORIGIN, 1.0 / h)
+    np.testing.assert_allclose(v.to_numpy(), xs @ A.T, atol=1e-12)
+    v.from_numpy(np.tile([0.3, -0.2, 0.1], (50, 1)))
+    pt.particles_to_grid(x, v, a["acc"], a["wsum"], a["vel"], a["tag"], ORIGIN, 1.0 / h,
+                         grid.walls_vec)
+    got, tag = a["vel"].to_numpy(), a["tag"].to_numpy()
+    for c, val in enumerate((0.3, -0.2, 0.1)):
+        np.testing.assert_allclose(got[..., c][tag[..., c] == 1], val, rtol=1e-13)
+        assert (tag[..., c] == 1).sum() > 20
+
+
+def test_advection_is_second_order_in_a_rotation():
+    """A solid rotation (linear field, so interpolation is exact): midpoint RK2 in 5 sub-steps
+    keeps the radius to O(dt^3) per step: one quarter turn in 10 steps changes it < 1e-3."""
+    h = 0.1
+    n = (10, 10, 4)
+    grid, a = _window(n, h)
+    c0 = np.array([0.5, 0.5])
+    faces = []
+    for c in range(3):
+        ext = logical_extent(VELOCITY_OFFSET[c], grid.n)
+        idx = np.stack(np.meshgrid(*[np.arange(e) for e in ext], indexing="ij"), -1)
+        pos = (idx + np.array(VELOCITY_OFFSET[c])) * h
+        faces.append([-(pos[..., 1] - c0[1]), pos[..., 0] - c0[0], 0 * pos[..., 0]][c])
+    a["vel"].from_numpy(grid.faces_to_padded(*faces))
+    xs = np.array([[0.8, 0.5, 0.2], [0.5, 0.25, 0.2]])
+    x = _to_ti(xs)
+    box = ti.Vector([1.0, 1.0, 0.4])
+    for _ in range(10):
+        pt.advect(x, a["vel"], ORIGIN, 1.0 / h, np.pi / 20, 5, box, grid.walls_vec, 1e-9)
+    r0 = np.hypot(*(xs[:, :2] - c0).T)
+    got = x.to_numpy()
+    r1 = np.hypot(*(got[:, :2] - c0).T)
+    assert np.max(np.abs(r1 - r0)) < 1e-3
+    # a quarter turn: (0.8, 0.5) -> (0.5, 0.8)
+    np.testing.assert_allclose(got[0, :2], [0.5, 0.8], atol=2e-3)
+
+
+def _flat_layer(h, n, depth, rule):
+    """Particles of a lattice filling z < depth; returns phi and W of the window."""
+    grid, a = _window(n, h)
+    k = 3
+    axes = [(np.arange(n[d] * k) + 0.5) * h / k for d in range(3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    pts = pts[pts[:, 2] < depth - 0.25 * h]   # outermost row at depth - h/2
+    x = _to_ti(pts)
+    cap = 8 * h
+    if rule == "nearest":
+        ls.phi_from_particles(x, a["phi"], ORIGIN, h, 0.25 * h, cap, grid.walls_vec)
+    else:
+        rbar = ls.calibrate_rbar(h, k, h, 0.25 * h)
+        ls.phi_closed(x, a["phi"], a["tmp"], a["acc"], ORIGIN, h, 0.25 * h, h, rbar, cap,
+                        grid.walls_vec, ti.Vector([1] * 6, dt=ti.i32),
+                        ti.Vector([n[d] * h for d in range(3)]))
+    ls.redistance(a["phi"], a["tmp"], a["flag"], h, cap, grid.walls_vec)
+    ls.fractions_paper(a["phi"], grid.w_cell, h)
+    grid.rebuild_masks()
+    phi = grid.unpad(a["phi"].to_numpy(), (0.5, 0.5, 0.5))
+    return grid, a, phi, grid.cell_fractions()
+
+
+@pytest.mark.parametrize("rule", ls.PHI_RULES)
+def test_flat_layer_distance_and_fractions(rule):
+    """A lattice layer whose outermost row is h/2 below z = 0.5 m: each column's W sums to
+    that row + r = 0.5 m - h/4 (the surface both rules put r beyond the last row) within h/50
+    (walls included: the averaged rule mirrors particles there); fast sweeping makes phi a
+    distance (|phi_k+1 - phi_k| = h) in the liquid and in the air beyond the particles."""
+    h, n, depth = 0.05, (4, 4, 16), 0.5
+    grid, a, phi, W = _flat_layer(h, n, depth, rule)
+    col = W.sum(axis=2) * h
+    assert np.max(np.abs(col - (depth - h / 4))) < h / 50
+    dz = np.diff(phi[1, 1, :])
+    np.testing.assert_allclose(dz[3:8], h, rtol=1e-12)      # deep liquid (below: the cap)
+    np.testing.assert_allclose(dz[11:14], h, rtol=1e-12)    # air beyond the exact band
+
+
+def test_extrapolation_copies_along_the_normal():
+    """Under a flat surface u varies along x and y; grad u . grad phi = 0 means each air face
+    takes the value of the last liquid face below it, exactly."""
+    h, n, depth = 0.05, (6, 6, 16), 0.4
+    grid, a, phi, W = _flat_layer(h, n, depth, "nearest")
+    rng = np.random.default_rng(0)
+    vel = np.zeros(grid.storage + (3,))
+    vel[..., 0] = rng.normal(size=grid.storage)
+    vel[..., 1] = rng.normal(size=grid.storage)
+    a["vel"].from_numpy(vel)
+    ls.tag_from_weights(grid.w_face, a["tag"], a["vel"])
+    known_top = {}
+    wf = grid.w_face.to_numpy()
+    ls.extrapolate(a["vel"], a["tag"], a["phi"], 4, grid.walls_vec)
+    got = a["vel"].to_numpy()
+    for c in (0, 1):
+        # the highest active face in each column, and the four above it
+        for i in range(PAD + 1, PAD + 5):
+            for j in range(PAD + 1, PAD + 5):
+                k = np.nonzero(wf[i, j, :, c] > 0)[0].max()
+                known_top[c] = k
+                np.testing.assert_allclose(got[i, j, k + 1:k + 5, c], vel[i, j, k, c],
+                                           rtol=1e-14)
+
+
+def test_supersampled_fractions_of_a_tilted_plane():
+    """A plane tilted 30 degrees: the supersampled rule integrates the cut cells better than
+    the paper's rule (the column volume error falls)."""
+    h, n = 0.1, (8, 2, 10)
+    grid, a = _window(n, h)
+    x = grid.cell_centres()
+    normal = np.array([np.sin(np.pi / 6), 0.0, np.cos(np.pi / 6)])
+    phi = (x - np.array([0.4, 0.1, 0.5])) @ normal
+    a["phi"].from_numpy(grid.pad(phi))
+    exact = 0.5 - (np.arange(n[0]) + 0.5 - 4) * h * np.tan(np.pi / 6)   # depth of each column
+    errs = {}
+    for name in ("paper", "supersample"):
+        if name == "paper":
+            ls.fractions_paper(a["phi"], grid.w_cell, h)
+        else:
+            ls.fractions_supersample(a["phi"], grid.w_cell, h, 4, grid.walls_vec)
+        W = grid.unpad(grid.w_cell.to_numpy(), (0.5, 0.5, 0.5))
+        # interior columns (the edge ones interpolate phi beyond the box)
+        errs[name] = np.max(np.abs(W[1:-1, 0, :].sum(axis=1) * h - exact[1:-1]))
+    assert errs["supersample"] < 0.5 * errs["paper"]

@@ -1,0 +1,119 @@
+"""The free-surface time loop: free fall, rigid landing, symmetry, reproducibility, volume,
+and the paper's qualitative results, on small versions of the paper's scenes."""
+
+import importlib.util
+import math
+import os
+
+import numpy as np
+import pytest
+
+import taichi_vp as vp
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _scene_module(name):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "scenes",
+                                                                     name + ".py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+slump = _scene_module("slump_test")
+sphere = _scene_module("falling_sphere")
+
+
+def test_free_fall_is_exact_until_contact():
+    """A sphere released in air: the centre of mass follows z0 - g t^2/2 (to 1e-9 of the
+    drop; the test of the issue asks 1 %) and the particles keep their relative positions,
+    until the sphere touches the floor (t = 0.247 s)."""
+    sc = sphere.build("newtonian", res=16, t_end=0.22, frame_dt=0.22)
+    sim = vp.Simulation(sc)
+    x0 = sim.positions()
+    z0 = x0[:, 2].mean()
+    sim.run_to(0.22)
+    x = sim.positions()
+    drop = 0.5 * 9.8 * sim.t ** 2
+    assert sim.step_count >= 3
+    assert abs((z0 - x[:, 2].mean()) / drop - 1) < 1e-9
+    rel0 = x0 - x0.mean(axis=0)
+    rel = x - x.mean(axis=0)
+    assert np.max(np.abs(rel - rel0)) < 1e-9 * sc.h
+    assert sim.totals.newton == 0          # no stress at all in free fall
+
+
+def test_rigid_sphere_lands_and_stops():
+    """Y = 1e7 Pa: after landing the sphere neither spreads (footprint and height within a
+    cell of the sphere's) nor keeps moving."""
+    sc = sphere.build("newtonian", res=16, t_end=0.45, frame_dt=0.45)
+    sc = vp.Scene(box=sc.box, resolution=16, shapes=sc.shape, fluid=vp.bingham(50.0, 1e7),
+                  density=1000.0, walls={"x-": "symmetry", "y-": "symmetry"}, t_end=0.45,
+                  solver=vp.SolverOptions(tol=1e-6, max_newton=40, on_failure="ignore"))
+    sim = vp.Simulation(sc)
+    x0 = sim.positions()
+    sim.run_to(0.45)
+    x = sim.positions()
+    h = sc.h
+    height0 = x0[:, 2].max() - x0[:, 2].min()
+    height = x[:, 2].max() - x[:, 2].min()
+    foot0 = np.hypot(x0[:, 0], x0[:, 1]).max()
+    foot = np.hypot(x[:, 0], x[:, 1]).max()
+    assert x[:, 2].min() < 0.5 * h                     # it landed (its surface is r beyond)
+    assert abs(height - height0) < h and abs(foot - foot0) < h
+    assert sim.max_speed() < 0.05                     # at rest (impact speed 2.4 m/s)
+
+
+def _quick(build, fluid, res, t_end, **kw):
+    sc = build(fluid, res=res, t_end=t_end, frame_dt=t_end, **kw)
+    sim = vp.Simulation(sc)
+    sim.run_to(t_end)
+    return sim
+
+
+def test_same_inputs_give_identical_outputs():
+    a = _quick(slump.build, "newtonian", 16, 0.1)
+    b = _quick(slump.build, "newtonian", 16, 0.1)
+    assert a.step_count == b.step_count
+    assert np.array_equal(a.positions(), b.positions())
+    assert np.array_equal(a.velocities(), b.velocities())
+
+
+def test_quarter_and_half_domains_agree():
+    """The quarter cone (two symmetry planes) and the half cone (one) slump and spread the
+    same within one cell."""
+    res, t = 16, 0.3
+    q = _quick(slump.build, "newtonian", res, t)
+    hf = _quick(slump.build, "newtonian", res, t, domain="half")
+    mq, mh = slump.measure(q), slump.measure(hf)
+    h_mm = 1000 * q.scene.h
+    assert mq["slump_mm"] > h_mm                # it did slump
+    assert abs(mq["slump_mm"] - mh["slump_mm"]) < h_mm
+    assert abs(mq["spread_mm"] - mh["spread_mm"]) < h_mm
+    assert abs(q.volume() / hf.volume() - 1) < 0.02
+
+
+def test_scene_errors_are_clear():
+    cone = vp.ConeFrustum((0.0, 0.0, 0.0), 0.1, 0.05, 0.3)
+    good = dict(box=(0.5, 0.5, 0.5), resolution=16, shapes=cone, fluid=vp.newtonian(1.0),
+                density=1000.0, walls={"x-": "symmetry", "y-": "symmetry"}, t_end=0.1)
+    vp.Scene(**good)
+    with pytest.raises(vp.SceneError, match="did you mean 'density'"):
+        vp.Scene(**{**good, "densty": 1.0})
+    with pytest.raises(vp.SceneError, match="crosses the x- wall"):
+        vp.Scene(**{**good, "walls": {"y-": "symmetry"}})
+    with pytest.raises(vp.SceneError, match="outside the box"):
+        vp.Scene(**{**good, "shapes": vp.Sphere((0.2, 0.2, 0.9), 0.05)})
+    with pytest.raises(vp.SceneError, match="did you mean 'symmetry'"):
+        vp.Scene(**{**good, "walls": {"x-": "symetry", "y-": "symmetry"}})
+    with pytest.raises(vp.SceneError, match="unknown wall side"):
+        vp.Scene(**{**good, "walls": {"x_minus": "symmetry"}})
+    with pytest.raises(vp.SceneError, match="density"):
+        vp.Scene(**{**good, "density": -1.0})
+    with pytest.raises(vp.SceneError, match="whole numbers of cells"):
+        vp.Scene(**{**good, "box": (0.5, 0.5, 0.33)})
+    with pytest.raises(vp.SceneError, match="missing: t_end"):
+        vp.Scene(**{k: v for k, v in good.items() if k != "t_end"})
+    with pytest.raises(vp.SceneError, match="fluid must be"):
+        vp.Scene(**{**good, "fluid": "bingham"})
