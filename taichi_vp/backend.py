@@ -19,7 +19,7 @@ _ARCHS = {
 }
 _PRECISIONS = {"f64": "f64", "f32": "f32"}
 
-_state = {"arch": None, "precision": None}
+_state = {"arch": None, "precision": None, "device": None}
 
 
 def init(arch: str = "cpu", precision: str = "f64", *, debug: bool = False,
@@ -55,6 +55,8 @@ def init(arch: str = "cpu", precision: str = "f64", *, debug: bool = False,
     ti.init(**kwargs)
     _state["arch"] = arch
     _state["precision"] = precision
+    # what Taichi actually runs on (``gpu`` falls back to the CPU when there is none)
+    _state["device"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
 
 
 def real():
@@ -72,5 +74,6 @@ def numpy_real():
 
 
 def current() -> dict:
-    """The arch and precision in force (None before :func:`init`)."""
+    """The arch asked for, the device Taichi runs on (``x64``, ``cuda``, ...) and the
+    precision in force (None before :func:`init`)."""
     return dict(_state)

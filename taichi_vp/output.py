@@ -54,46 +54,141 @@ def write_particles(path: str, positions: np.ndarray, velocities: np.ndarray) ->
     _replace(tmp, path)
 
 
-def surface_mesh(phi: np.ndarray, origin, h: float):
-    """The zero level set of phi (cell centres of a window whose first cell starts at origin)
-    as (points, triangles), by VTK's marching cubes through PyVista. None if empty."""
+def mirrored(arr: np.ndarray, origin, h: float, symmetry, box):
+    """Extend a cell-centred window array by its mirror images across the symmetry planes
+    it touches (so a quarter cone becomes the whole cone). Returns (array, origin)."""
+    origin = np.array(origin, dtype=float)
+    for side in symmetry:
+        d = "xyz".index(side[0])
+        if side[1] == "-" and abs(origin[d]) < 1e-9 * h:
+            arr = np.concatenate([np.flip(arr, axis=d), arr], axis=d)
+            origin[d] -= arr.shape[d] // 2 * h
+        elif side[1] == "+" and abs(origin[d] + arr.shape[d] * h - box[d]) < 1e-9 * h:
+            arr = np.concatenate([arr, np.flip(arr, axis=d)], axis=d)
+    return arr, origin
+
+
+def surface_mesh(phi: np.ndarray, origin, h: float, point_data=None, symmetry=(),
+                 box=None, smooth: int = 20):
+    """The zero level set of phi (cell centres of a window whose first cell starts at
+    ``origin``) as a PyVista PolyData, by VTK's marching cubes, Taubin-smoothed ``smooth``
+    times (it keeps the volume; the terraces of the cells do not show), with the mirror images
+    across the symmetry planes it touches. ``point_data``: cell-centred arrays carried onto
+    the surface (interpolated). None if there is no surface."""
     import pyvista as pv
 
     if not (np.any(phi < 0) and np.any(phi > 0)):
         return None
-    img = pv.ImageData(dimensions=phi.shape, spacing=(h, h, h),
-                       origin=tuple(float(o) + 0.5 * h for o in origin))
-    img.point_data["phi"] = np.asarray(phi, dtype=float).ravel(order="F")
+    arrays = {"phi": phi, **(point_data or {})}
+    full = {}
+    org = origin
+    for k, a in arrays.items():
+        full[k], org = mirrored(np.asarray(a, dtype=float), origin, h, symmetry,
+                                box if box is not None else np.full(3, np.inf))
+    img = pv.ImageData(dimensions=full["phi"].shape, spacing=(h, h, h),
+                       origin=tuple(float(o) + 0.5 * h for o in org))
+    for k, a in full.items():
+        img.point_data[k] = a.ravel(order="F")
     surf = img.contour([0.0], scalars="phi").triangulate()
     if surf.n_cells == 0:
         return None
-    tri = surf.faces.reshape(-1, 4)[:, 1:]
-    return np.asarray(surf.points, dtype=float), np.asarray(tri, dtype=np.int64)
+    if smooth:
+        keep = {k: surf.point_data[k].copy() for k in surf.point_data.keys()}
+        surf = surf.smooth_taubin(n_iter=smooth, pass_band=0.1)
+        for k, a in keep.items():
+            surf.point_data[k] = a
+    return surf
 
 
-def write_surface(path: str, phi: np.ndarray, origin, h: float) -> bool:
-    """The surface as a VTK triangle mesh; returns False (and writes nothing) if empty."""
+def write_surface(path: str, phi: np.ndarray, origin, h: float, point_data=None,
+                  symmetry=(), box=None) -> bool:
+    """The surface as a VTK triangle mesh with its point data; False (nothing written) if
+    there is no surface."""
     import meshio
 
-    got = surface_mesh(phi, origin, h)
-    if got is None:
+    surf = surface_mesh(phi, origin, h, point_data, symmetry, box)
+    if surf is None:
         return False
-    pts, tri = got
+    tri = surf.faces.reshape(-1, 4)[:, 1:]
+    data = {k: np.asarray(surf.point_data[k]) for k in surf.point_data.keys() if k != "phi"}
     tmp = path[:-4] + ".tmp.vtu"
-    meshio.Mesh(pts, [("triangle", tri)]).write(tmp, binary=True)
+    meshio.Mesh(np.asarray(surf.points, dtype=float), [("triangle", tri)],
+                point_data=data).write(tmp, binary=True)
     _replace(tmp, path)
     return True
+
+
+def write_cell_fields(path: str, origin, h: float, fields: dict, keep: np.ndarray) -> None:
+    """Cells where ``keep`` is True as VTK hexahedra with cell data ``fields`` (each an array
+    over the window's cells, or (.., 3) for vectors)."""
+    import meshio
+
+    idx = np.argwhere(keep)
+    corners = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
+                        (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
+    nodes = (idx[:, None, :] + corners[None, :, :]).reshape(-1, 3)
+    uniq, inverse = np.unique(nodes, axis=0, return_inverse=True)
+    points = np.asarray(origin, dtype=float) + uniq * h
+    hexes = inverse.reshape(-1, 8)
+    data = {k: [np.asarray(v)[keep]] for k, v in fields.items()}
+    tmp = path[:-4] + ".tmp.vtu"
+    meshio.Mesh(points, [("hexahedron", hexes)], cell_data=data).write(tmp, binary=True)
+    _replace(tmp, path)
+
+
+def write_pvd(path: str, entries) -> None:
+    """A ParaView collection: ``entries`` = [(time, part name, relative file)]."""
+    parts = sorted({p for _, p, _ in entries})
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+             "  <Collection>"]
+    for t, part, file in entries:
+        lines.append(f'    <DataSet timestep="{t:.9g}" group="" part="{parts.index(part)}" '
+                     f'name="{part}" file="{file}"/>')
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write("\n".join(lines))
+    _replace(tmp, path)
+
+
+def read_pvd(path: str):
+    """[(time, part name, file path)] of a ParaView collection written by :func:`write_pvd`."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()
+    base = os.path.dirname(path)
+    return [(float(e.get("timestep")), e.get("name"), os.path.join(base, e.get("file")))
+            for e in root.iter("DataSet")]
+
+
+def save_checkpoint(path: str, state: dict, frame: int) -> None:
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, frame=frame, **state)
+    _replace(tmp, path)
+
+
+def load_checkpoint(path: str):
+    with np.load(path) as z:
+        state = {k: z[k] for k in z.files if k != "frame"}
+        return state, int(z["frame"])
 
 
 class History:
     """A CSV file written row by row (flushed, so a crash keeps what was measured)."""
 
-    def __init__(self, path: str, columns):
+    def __init__(self, path: str, columns, keep_rows: int = 0):
+        """``keep_rows``: keep that many rows of an existing file (a resumed run)."""
         self.columns = list(columns)
         self.path = path
+        kept = []
+        if keep_rows and os.path.exists(path):
+            with open(path, newline="") as f:
+                kept = list(csv.reader(f))[1:keep_rows + 1]
         self._f = open(path, "w", newline="")
         self._w = csv.writer(self._f)
         self._w.writerow(self.columns)
+        self._w.writerows(kept)
         self._f.flush()
 
     def add(self, row: dict) -> None:

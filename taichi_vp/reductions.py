@@ -62,3 +62,15 @@ def max_abs(a: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
             total = ti.max(total, rows[i, j])
     return total
 
+
+
+@ti.kernel
+def count_nonfinite(a: ti.types.ndarray()) -> ti.i32:
+    """How many entries of a (vector elements) are NaN or infinite (max() would hide a NaN)."""
+    count = 0
+    for I in ti.grouped(a):
+        v = a[I]
+        for c in ti.static(range(v.n)):
+            if ti.math.isnan(v[c]) or ti.math.isinf(v[c]):
+                count += 1
+    return count

@@ -3,12 +3,18 @@
 ``run(scene, out)`` steps a :class:`~taichi_vp.simulation.Simulation` to ``scene.t_end``,
 landing on every frame time, and writes into ``out``:
 
-* ``frames/particles_NNNN.vtu`` and ``frames/surface_NNNN.vtu`` per frame (frame 0 is the
-  initial state);
+* ``frames/particles_NNNN.vtu`` (points with velocity), ``frames/surface_NNNN.vtu`` (the
+  smoothed ``phi = 0`` surface, mirror images included, with speed and ``f(sqrt J2)`` on it)
+  and ``frames/fields_NNNN.vtu`` (the fluid cells with fraction, pressure, ``f(sqrt J2)``,
+  ``sqrt J2``, velocity, speed), frame 0 being the initial state;
+* ``series.pvd``: the ParaView time series of the three;
 * ``history.csv``: one row per frame (time, steps, volume, kinetic energy, largest speed,
   solver counts, and what the scene's ``measure`` adds);
-* ``summary.json`` at the end (and, if the run fails, with ``"status": "failed"`` and the
-  error, before the error is raised again).
+* ``checkpoint.npz`` after every frame: ``run(..., resume=True)`` continues from it and gives
+  the same result as a run that was never stopped;
+* ``summary.json`` at the end, and, if the run fails (NaN, interruption, error), with
+  ``"status": "failed"`` and the error before the error is raised again. Every file is
+  written under a temporary name and renamed, so what is there is whole.
 """
 
 import math
@@ -21,101 +27,127 @@ import numpy as np
 import taichi as ti
 
 from . import backend
-from .output import History, write_json, write_particles, write_surface
+from .output import (History, write_json, write_particles, write_surface, write_cell_fields,
+                     write_pvd, save_checkpoint, load_checkpoint)
 from .simulation import Scene, Simulation
 
-BASE_COLUMNS = ("t_s", "step", "dt_s", "fluid_volume_m3", "kinetic_energy_J", "max_speed_m_s",
-                "newton_iterations", "cg_iterations", "solver_converged")
+BASE_COLUMNS = ("frame", "t_s", "step", "dt_s", "fluid_volume_m3", "kinetic_energy_J",
+                "max_speed_m_s", "newton_iterations", "cg_iterations", "solver_converged")
+PARTS = ("particles", "surface", "fields")
 
 
 def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
-        quiet: bool = False, extra_summary: "dict | None" = None) -> dict:
+        quiet: bool = False, extra_summary: "dict | None" = None, resume: bool = False,
+        stop_after_frame: "int | None" = None) -> dict:
     """Run ``scene`` to its end time. ``measure(sim) -> dict`` adds columns to the history
     and final values to the summary; ``on_frame(sim, frame)`` is called at every frame
-    (particles and grid fields are readable from ``sim``). Returns the summary."""
+    (particles and grid fields are readable from ``sim``). ``resume``: continue from
+    ``out/checkpoint.npz``. ``stop_after_frame``: stop there (as an interruption would).
+    Returns the summary."""
     t_start = time.perf_counter()
     sim = Simulation(scene)
-    frames_dir = None
-    history = None
-    if out is not None:
-        frames_dir = os.path.join(out, "frames")
+    frame = 0
+    frames_dir = os.path.join(out, "frames") if out is not None else None
+    ckpt = os.path.join(out, "checkpoint.npz") if out is not None else None
+    if resume:
+        if ckpt is None or not os.path.exists(ckpt):
+            raise FileNotFoundError(f"nothing to resume: {ckpt or 'no output directory'} "
+                                    f"does not exist")
+        state, frame = load_checkpoint(ckpt)
+        sim.restore(state)
+    elif out is not None:
         os.makedirs(frames_dir, exist_ok=True)
     extra0 = measure(sim) if measure else {}
+    columns = list(BASE_COLUMNS) + list(extra0.keys())
+    history = None
     if out is not None:
-        history = History(os.path.join(out, "history.csv"),
-                          list(BASE_COLUMNS) + list(extra0.keys()))
+        history = History(os.path.join(out, "history.csv"), columns,
+                          keep_rows=frame + 1 if resume else 0)
     summary = {
         "scene": scene.name,
         "fluid": scene.fluid.describe(),
         "fluid_kind": scene.fluid.name,
+        "shear_yield_stress_Pa": float(scene.fluid.shear_yield_stress),
+        "density_kg_m3": scene.density,
         "resolution": scene.resolution,
         "cells": list(scene.cells),
         "h_m": scene.h,
         "box_m": scene.box.tolist(),
         "symmetry_planes": list(scene.symmetry),
         "t_end": scene.t_end,
+        "frame_dt_s": scene.frame_dt,
         "particles": sim.count,
         "arch": backend.current()["arch"],
+        "device": backend.current()["device"],
         "precision": backend.current()["precision"],
         "python": platform.python_version(),
         "taichi": ".".join(str(v) for v in ti.__version__),
         "status": "running",
+        "resumed_at_frame": frame if resume else None,
     }
     if extra_summary:
         summary.update(extra_summary)
-    frame = 0
-    last_info = None
+    n_frames = max(1, math.ceil(scene.t_end / scene.frame_dt - 1e-9))
+    progress = _Progress(scene, quiet)
+    row = None
 
     def write_frame():
+        last = sim.last
         vol = sim.volume()
-        row = {"t_s": sim.t, "step": sim.step_count,
-               "dt_s": last_info.dt if last_info else 0.0,
-               "fluid_volume_m3": vol, "kinetic_energy_J": sim.kinetic_energy(),
-               "max_speed_m_s": sim.max_speed(),
-               "newton_iterations": last_info.newton if last_info else 0,
-               "cg_iterations": last_info.cg if last_info else 0,
-               "solver_converged": int(last_info.converged) if last_info else 1}
-        row.update(measure(sim) if measure else {})
+        r = {"frame": frame, "t_s": sim.t, "step": sim.step_count,
+             "dt_s": last.dt if last else 0.0, "fluid_volume_m3": vol,
+             "kinetic_energy_J": sim.kinetic_energy(), "max_speed_m_s": sim.max_speed(),
+             "newton_iterations": last.newton if last else 0,
+             "cg_iterations": last.cg if last else 0,
+             "solver_converged": int(last.converged) if last else 1}
+        r.update(measure(sim) if measure else {})
         t0 = time.perf_counter()
-        if frames_dir is not None:
-            write_particles(os.path.join(frames_dir, f"particles_{frame:04d}.vtu"),
-                            sim.positions(), sim.velocities())
-            write_surface(os.path.join(frames_dir, f"surface_{frame:04d}.vtu"), sim.phi(),
-                          sim.window_origin(), sim.h)
-        if history is not None:
-            history.add(row)
+        if out is not None:
+            _write_frame_files(sim, frames_dir, frame)
+            write_pvd(os.path.join(out, "series.pvd"),
+                      [(k * scene.frame_dt if k < n_frames else scene.t_end, part,
+                        f"frames/{part}_{k:04d}.vtu")
+                       for k in range(frame + 1) for part in PARTS])
+            history.add(r)
+            save_checkpoint(ckpt, sim.state(), frame)
         if on_frame is not None:
             on_frame(sim, frame)
         sim.totals.time["output"] += time.perf_counter() - t0
-        if not quiet:
-            extra = " ".join(f"{k}={_short(v)}" for k, v in row.items()
-                             if k not in BASE_COLUMNS)
-            print(f"[{scene.name}] frame {frame:3d} t={sim.t:.4f} s steps={sim.step_count} "
-                  f"max|u|={row['max_speed_m_s']:.3f} m/s vol={vol:.4e} m^3 {extra} "
-                  f"({time.perf_counter() - t_start:.1f} s)", flush=True)
-        return row
+        progress.frame(sim, r, frame)
+        return r
 
     try:
-        write_frame()
-        n_frames = max(1, math.ceil(scene.t_end / scene.frame_dt - 1e-9))
-        for k in range(1, n_frames + 1):
+        if not resume:
+            row = write_frame()
+        for k in range(frame + 1, n_frames + 1):
+            if stop_after_frame is not None and frame >= stop_after_frame:
+                break
             target = min(k * scene.frame_dt, scene.t_end)
             while sim.t < target - 1e-12 * max(1.0, target):
-                last_info = sim.step(target)
+                sim.step(target)
+                progress.step(sim)
             frame = k
             row = write_frame()
     except BaseException as err:
+        progress.close()
         summary.update(_totals(sim, t_start))
         summary["status"] = "failed"
         summary["error"] = f"{type(err).__name__}: {err}"
+        summary["last_frame"] = frame
         if out is not None:
             write_json(os.path.join(out, "summary.json"), summary)
         raise
     finally:
         if history is not None:
             history.close()
+    progress.close()
     summary.update(_totals(sim, t_start))
-    summary["status"] = "finished"
+    finished = sim.t >= scene.t_end - 1e-12 * max(1.0, scene.t_end)
+    summary["status"] = "finished" if finished else "stopped"
+    summary["last_frame"] = frame
+    if row is None:                      # resumed at the last frame: nothing left to do
+        row = {"fluid_volume_m3": sim.volume(), "max_speed_m_s": sim.max_speed(),
+               "kinetic_energy_J": sim.kinetic_energy(), **(measure(sim) if measure else {})}
     summary["fluid_volume_initial_m3"] = sim.volume_initial
     summary["fluid_volume_final_m3"] = row["fluid_volume_m3"]
     summary["volume_drift"] = row["fluid_volume_m3"] / sim.volume_initial - 1.0
@@ -124,11 +156,70 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     summary["kinetic_energy_final_J"] = row["kinetic_energy_J"]
     summary["frames"] = frame + 1
     for k, v in row.items():
-        if k not in BASE_COLUMNS:
+        if k not in BASE_COLUMNS and k not in summary:
             summary[k] = v
     if out is not None:
         write_json(os.path.join(out, "summary.json"), summary)
     return summary
+
+
+def _write_frame_files(sim: Simulation, frames_dir: str, frame: int) -> None:
+    sc = sim.scene
+    fields = sim.cell_fields()
+    origin = sim.window_origin()
+    write_particles(os.path.join(frames_dir, f"particles_{frame:04d}.vtu"), sim.positions(),
+                    sim.velocities())
+    write_surface(os.path.join(frames_dir, f"surface_{frame:04d}.vtu"), sim.phi(), origin,
+                  sim.h, {"speed_m_s": fields["speed_m_s"],
+                          "f_sqrtJ2_Pa_s": fields["f_sqrtJ2_Pa_s"]}, sc.symmetry, sc.box)
+    write_cell_fields(os.path.join(frames_dir, f"fields_{frame:04d}.vtu"), origin, sim.h,
+                      fields, fields["fluid_fraction"] > 0)
+
+
+class _Progress:
+    """A rich progress bar over simulated time (steps/s, ETA) and one line per frame;
+    nothing when quiet."""
+
+    def __init__(self, scene, quiet):
+        self.quiet = quiet
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if quiet:
+            return
+        from rich.console import Console
+        from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
+                                   TimeRemainingColumn)
+
+        self.console = Console(stderr=True)
+        self.bar = Progress(TextColumn(f"[bold]{scene.name}[/bold]"), BarColumn(),
+                            TextColumn("t = {task.completed:.3f} / {task.total:.3f} s"),
+                            TextColumn("{task.fields[rate]}"), TimeElapsedColumn(),
+                            TextColumn("ETA"), TimeRemainingColumn(), console=self.console,
+                            transient=True)
+        self.task = self.bar.add_task("run", total=scene.t_end, rate="")
+        self.bar.start()
+
+    def step(self, sim):
+        if self.bar is None:
+            return
+        el = time.perf_counter() - self.t0
+        self.bar.update(self.task, completed=sim.t,
+                        rate=f"{sim.step_count / max(el, 1e-9):.2f} steps/s")
+
+    def frame(self, sim, row, frame):
+        if self.bar is None:
+            return
+        extra = " ".join(f"{k}={_short(v)}" for k, v in row.items() if k not in BASE_COLUMNS)
+        self.bar.console.print(
+            f"frame {frame:3d} t={sim.t:.4f} s steps={sim.step_count} "
+            f"max|u|={row['max_speed_m_s']:.3f} m/s vol={row['fluid_volume_m3']:.4e} m^3 "
+            f"{extra} ({time.perf_counter() - self.t0:.1f} s)", highlight=False)
+        self.step(sim)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.stop()
+            self.bar = None
 
 
 def _totals(sim: Simulation, t_start: float) -> dict:
@@ -152,21 +243,38 @@ def _short(v):
 
 
 def script_arch_init(arch: str, precision: str = "f64") -> None:
-    """``init`` for scene scripts: a clear one-line error if the GPU is not there."""
+    """``init`` for scene scripts: a clear one-line error if the backend cannot start."""
     try:
         backend.init(arch=arch, precision=precision)
     except Exception as err:   # Taichi falls back or raises depending on the build
         sys.exit(f"error: cannot start the {arch} backend: {err}")
 
 
+class OneLineParser(__import__("argparse").ArgumentParser):
+    """An ArgumentParser whose mistakes are one line (with the option probably meant) and
+    exit code 2, not a usage block."""
+
+    def error(self, message):
+        import difflib
+
+        hint = ""
+        opts = [o for a in self._actions for o in a.option_strings]
+        for word in message.replace(",", " ").split():
+            if word.startswith("--") and word not in opts:
+                near = difflib.get_close_matches(word, opts, n=1)
+                if near:
+                    hint = f" (did you mean {near[0]}?)"
+                    break
+        self.exit(2, f"error: {message}{hint}\n")
+
+
 def scene_parser(description: str, default_res: int, default_t_end: float,
                  default_frame_dt: float):
     """The options every paper scene script takes."""
-    import argparse
-
+    from .levelset import PHI_RULES
     from .rheology import FLUIDS
 
-    p = argparse.ArgumentParser(description=description)
+    p = OneLineParser(description=description)
     p.add_argument("--fluid", choices=FLUIDS, default="bingham")
     p.add_argument("--res", type=int, default=default_res,
                    help=f"cells along the box edge (default {default_res}, the paper's)")
@@ -174,21 +282,67 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
     p.add_argument("--frame-dt", type=float, default=default_frame_dt,
                    help="time between output frames (s)")
     p.add_argument("--out", default=None, help="output directory (default runs/<scene>_<fluid>)")
+    p.add_argument("--resume", default=None, metavar="DIR",
+                   help="continue the run in DIR from its last checkpoint (its options are "
+                        "the ones it was started with)")
     p.add_argument("--arch", choices=("cpu", "gpu"), default="cpu")
     p.add_argument("--precision", choices=("f64", "f32"), default="f64")
     p.add_argument("--cfl", type=float, default=1.0)
     p.add_argument("--tol", type=float, default=1e-4,
                    help="stress-solve tolerance, |grad Phi| / |B u*| (default 1e-4)")
-    p.add_argument("--phi-rule", choices=("averaged", "closed", "nearest"), default="averaged",
+    p.add_argument("--phi-rule", choices=PHI_RULES, default="averaged",
                    help="surface from the particles (nearest: the paper's rule)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or frame lines")
     return p
 
 
-def scene_main(args, scene: Scene, measure, default_out: str) -> dict:
-    """Run a scene script's scene with its parsed options; prints the summary's key lines."""
-    out = args.out or default_out
-    summary = run(scene, out, measure=measure, quiet=args.quiet)
+def common_overrides(args) -> dict:
+    """Scene keywords from the options every scene script takes."""
+    from .stress_solve import SolverOptions
+
+    return dict(cfl=args.cfl, phi_rule=args.phi_rule,
+                solver=SolverOptions(tol=args.tol, max_newton=30, on_failure="ignore"))
+
+
+def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
+    """A scene script's main: parse (or, with ``--resume DIR``, re-read DIR's options), build
+    the scene with ``make_scene(args)``, run it, print the result. User mistakes, a NaN or
+    an interruption end with one line on stderr and a non-zero exit code."""
+    import json
+
+    from .simulation import SceneError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    resume = args.resume
+    if resume:
+        try:
+            with open(os.path.join(resume, "run.json")) as f:
+                stored = json.load(f)["argv"]
+        except (OSError, ValueError, KeyError) as err:
+            sys.exit(f"error: cannot resume {resume}: {err}")
+        args = parser.parse_args(stored + (["--quiet"] if args.quiet else []))
+        out = resume
+    else:
+        out = args.out or default_out.format(fluid=args.fluid)
+    script_arch_init(args.arch, args.precision)
+    try:
+        scene = make_scene(args)
+    except (SceneError, ValueError, TypeError) as err:
+        sys.exit(f"error: {err}")
+    if not resume:
+        os.makedirs(out, exist_ok=True)
+        write_json(os.path.join(out, "run.json"),
+                   {"argv": [a for a in argv if a != "--quiet"], "scene": scene.name})
+    try:
+        summary = run(scene, out, measure=measure, quiet=args.quiet, resume=bool(resume))
+    except KeyboardInterrupt:
+        sys.exit(f"error: interrupted; the frames written so far are whole; continue with "
+                 f"--resume {out}")
+    except FloatingPointError as err:
+        sys.exit(f"error: {err}; the run stopped, its last good frame is in {out}/frames")
+    except (FileNotFoundError, ValueError) as err:
+        sys.exit(f"error: {err}")
     if not args.quiet:
         keys = [k for k in ("slump_mm", "spread_mm", "height_final_m", "centre_of_mass_z_m")
                 if k in summary]

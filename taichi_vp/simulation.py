@@ -37,6 +37,7 @@ from .rheology import Rheology
 from .shapes import Shape, Union
 from .stress_solve import StressSolver, SolverOptions
 from . import operators as ops
+from . import reductions as red
 
 
 class SceneError(ValueError):
@@ -190,7 +191,7 @@ def _positive(name, value, unit):
     except (TypeError, ValueError):
         raise SceneError(f"{name} must be a number > 0 {unit}, got {value!r}")
     if not (math.isfinite(v) and v > 0):
-        raise SceneError(f"{name} must be > 0 {unit}, got {value!r}")
+        raise SceneError(f"{name} must be > 0{' ' + unit if unit else ''}, got {value!r}")
     return v
 
 
@@ -300,7 +301,8 @@ class Simulation:
                                       self.radius)
         self.walls_vec = ti.Vector(list(sc.walls.kinds), dt=ti.i32)
         self.box_vec = ti.Vector([float(b) for b in sc.box])
-        self.deterministic = backend.current()["arch"] == "cpu"
+        # CPU: sums in particle order (bit-reproducible); GPU: atomics
+        self.deterministic = backend.current()["device"] in ("x64", "arm64")
         seeds = pt.seed(sc.shape, sc.h, sc.box, sc.walls, sc.particles_per_axis, self.radius)
         if len(seeds) == 0:
             raise SceneError(f"no particle fits inside {sc.shape!r} at h = {sc.h:g} m; "
@@ -352,7 +354,18 @@ class Simulation:
         for d in range(3):
             if self.scene.walls.periodic(d):
                 lo[d], hi[d] = 0, N[d]
-        n = tuple(int(v) for v in hi - lo)
+        new = self._make_window(lo, hi - lo)
+        if w is not None:
+            _copy_overlap(w.solver.sigma, w.lo, w.n, new.solver.sigma, new.lo, new.n)
+        self.win = new
+        self.totals.windows += 1
+        return True
+
+    def _make_window(self, lo, n) -> "_Window":
+        N = np.array(self.scene.cells)
+        lo = np.asarray(lo, dtype=int)
+        n = tuple(int(v) for v in n)
+        hi = lo + np.array(n)
         kinds = list(self.scene.walls.kinds)
         for d in range(3):
             if lo[d] > 0:
@@ -367,16 +380,56 @@ class Simulation:
                 mirror[2 * d + 1] = int(hi[d] == N[d])
         solver = StressSolver(grid, self.scene.fluid, self.scene.density, self.scene.solver)
         S, R = grid.storage, grid.real
-        new = _Window(lo.copy(), n, grid, solver, ti.ndarray(R, S), ti.ndarray(R, S),
-                      ti.ndarray(ti.i32, S), ti.Vector.ndarray(3, R, S),
-                      ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, ti.i32, S),
-                      ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, R, S),
-                      ti.Vector(mirror, dt=ti.i32))
-        if w is not None:
-            _copy_overlap(w.solver.sigma, w.lo, w.n, new.solver.sigma, new.lo, new.n)
-        self.win = new
-        self.totals.windows += 1
-        return True
+        return _Window(lo.copy(), n, grid, solver, ti.ndarray(R, S), ti.ndarray(R, S),
+                       ti.ndarray(ti.i32, S), ti.Vector.ndarray(3, R, S),
+                       ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, ti.i32, S),
+                       ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, R, S),
+                       ti.Vector(mirror, dt=ti.i32))
+
+    # -- checkpoints ---------------------------------------------------------------------
+    def state(self) -> dict:
+        """Everything the next step depends on, as numpy arrays and numbers (a checkpoint):
+        the particles, the time, the counters, the window and the stress (warm start)."""
+        tot = self.totals
+        return {
+            "x": self.x.to_numpy(), "v": self.v.to_numpy(), "t": self.t,
+            "step_count": self.step_count, "window_lo": self.win.lo.copy(),
+            "window_n": np.array(self.win.n), "sigma": self.win.solver.sigma.to_numpy(),
+            "volume_initial": self.volume_initial,
+            "positions_initial": self.positions_initial,
+            "totals": np.array([tot.steps, tot.newton, tot.cg, tot.failures, tot.windows]),
+            "times": np.array([tot.time[k] for k in SPLIT_STEPS]),
+            "last": np.array([] if self.last is None else
+                             [self.last.dt, self.last.max_speed, self.last.newton,
+                              self.last.cg, float(self.last.converged), self.last.residual]),
+        }
+
+    def restore(self, st: dict) -> None:
+        """Continue from :meth:`state`: the next steps are bit-identical (CPU) to the ones
+        the saved run would have taken."""
+        x = np.asarray(st["x"])
+        if x.shape != (self.count, 3):
+            raise ValueError(f"checkpoint has {len(x)} particles, this scene seeds "
+                             f"{self.count}: not the same scene")
+        self.x.from_numpy(x)
+        self.v.from_numpy(np.asarray(st["v"]))
+        self.t = float(st["t"])
+        self.step_count = int(st["step_count"])
+        self.win = self._make_window(st["window_lo"], st["window_n"])
+        self._particles_to_grid()
+        self._surface()
+        ls.extrapolate(self.win.u_adv, self.win.tag, self.win.phi, self.layers,
+                       self.win.grid.walls_vec)
+        self.win.solver.sigma.from_numpy(np.asarray(st["sigma"]))
+        self.volume_initial = float(st["volume_initial"])
+        self.positions_initial = np.asarray(st["positions_initial"])
+        steps, newton, cg, failures, windows = (int(v) for v in st["totals"])
+        self.totals = RunTotals(steps, newton, cg, failures, windows,
+                                dict(zip(SPLIT_STEPS, (float(v) for v in st["times"]))))
+        last = np.asarray(st["last"])
+        self.last = None if last.size == 0 else StepInfo(
+            self.step_count, self.t, float(last[0]), float(last[1]), int(last[2]),
+            int(last[3]), bool(last[4]), float(last[5]), "restored", tuple(self.win.n))
 
     # -- the split steps -----------------------------------------------------------------
     def _surface(self):
@@ -419,10 +472,12 @@ class Simulation:
         tm = self.totals.time
         w = self.win
         origin = w.origin(self.h)
+        for name, arr in (("particle velocity", self.v), ("particle position", self.x)):
+            bad = red.count_nonfinite(arr)
+            if bad:
+                raise FloatingPointError(f"step {self.step_count + 1}: {name} is not finite "
+                                         f"at t = {self.t:.6g} s ({bad} values)")
         umax = pt.speed_max(self.v)
-        if not math.isfinite(umax):
-            raise FloatingPointError(f"step {self.step_count + 1}: particle velocity is not "
-                                     f"finite at t = {self.t:.6g} s")
         dt = self._choose_dt(umax, t_target)
         t0 = time.perf_counter()
         # body force on the advected velocity, then the stress solve
@@ -434,6 +489,13 @@ class Simulation:
         info = w.solver.solve(dt)
         ti.sync()
         t2 = time.perf_counter()
+        for name, arr in (("stress", w.solver.sigma), ("velocity after the stress solve",
+                                                       w.solver.vel)):
+            bad = red.count_nonfinite(arr)
+            if bad:
+                raise FloatingPointError(
+                    f"step {self.step_count + 1} (t = {self.t:.6g} s, dt = {dt:.3g} s): the "
+                    f"{name} is not finite in {bad} values ({info.message})")
         ls.tag_from_weights(w.grid.w_face, w.tag, w.solver.vel)
         ls.extrapolate(w.solver.vel, w.tag, w.phi, self.layers, w.grid.walls_vec)
         ti.sync()
@@ -504,6 +566,20 @@ class Simulation:
     def potential(self) -> np.ndarray:
         """f(sqrt J2) (Pa/s) at the window's cells: 0 where the fluid is unyielded."""
         return self.win.solver.potential_cell().astype(float)
+
+    def cell_fields(self) -> dict:
+        """Cell-centred fields of the window: ``fluid_fraction``, ``pressure_Pa``,
+        ``f_sqrtJ2_Pa_s`` (the stress potential, 0 where unyielded), ``sqrtJ2_Pa``,
+        ``velocity_m_s`` (mean of each cell's two faces per component), ``speed_m_s``."""
+        u, v, w = (a.astype(float) for a in self.win.solver.velocity())
+        vel = np.stack([0.5 * (u[1:] + u[:-1]), 0.5 * (v[:, 1:] + v[:, :-1]),
+                        0.5 * (w[:, :, 1:] + w[:, :, :-1])], axis=-1)
+        W = self.fractions()
+        vel = np.where(W[..., None] > 0, vel, 0.0)
+        return {"fluid_fraction": W, "pressure_Pa": self.pressure(),
+                "f_sqrtJ2_Pa_s": self.potential(),
+                "sqrtJ2_Pa": self.win.solver.sqrt_j2_cell().astype(float),
+                "velocity_m_s": vel, "speed_m_s": np.linalg.norm(vel, axis=-1)}
 
     def face_velocity_weights(self):
         return self.win.grid.face_weights(), self.win.solver.velocity()

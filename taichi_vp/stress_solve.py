@@ -166,6 +166,14 @@ class StressSolver:
                         *self._params)
         return self.grid.unpad(self.coef.to_numpy()[..., 2], CELL_OFFSET)
 
+    def sqrt_j2_cell(self) -> np.ndarray:
+        """sqrt J2 (Pa) of the stress at cells, 0 without fluid (yielded where it exceeds
+        the shear yield stress Y/sqrt 3)."""
+        ops.fill_stress_ghosts(self.sigma, self.grid.walls_vec)
+        _cell_potential(self.sigma, self.grid.w_cell, self.coef, self.rheology.kind,
+                        *self._params)
+        return self.grid.unpad(self.coef.to_numpy()[..., 3], CELL_OFFSET)
+
     def dual_value(self, dt: float) -> float:
         """Phi(sigma) at the current stresses and u* (for checks; the solver never needs it)."""
         g = self.grid
@@ -451,14 +459,18 @@ def _cell_coefficients(sig: ti.types.ndarray(), wc: ti.types.ndarray(),
 def _cell_potential(sig: ti.types.ndarray(), wc: ti.types.ndarray(),
                     coef: ti.types.ndarray(), kind: ti.template(), mubar: float, k: float,
                     m: float, delta: float):
-    """coef[..][2] = f(sqrt J2) at cells with fluid (not weighted)."""
+    """coef[..][2] = f(sqrt J2), coef[..][3] = sqrt J2 at cells with fluid (not weighted)."""
     n = ops._sizes(wc)
     for I in ti.grouped(ti.ndrange((1, wc.shape[0] - 1), (1, wc.shape[1] - 1), (1, wc.shape[2] - 1))):
         val = 0.0
+        q = 0.0
         if wc[I] > 0.0 and _is_cell(I, n):
-            f, a, b = potential(ops.cell_j2(sig, I), kind, mubar, k, m, delta)
+            j2 = ops.cell_j2(sig, I)
+            f, a, b = potential(j2, kind, mubar, k, m, delta)
             val = f - potential(0.0 * f, kind, mubar, k, m, delta)[0]
+            q = ti.sqrt(j2)
         coef[I][2] = val
+        coef[I][3] = q
 
 
 @ti.kernel

@@ -160,3 +160,15 @@ def test_slump_volume_holds_at_the_paper_resolution(fluid):
         worst = max(worst, abs(sim.volume() / v0 - 1))
     print(f"{fluid}: largest volume drift {100 * worst:.2f} %")
     assert worst < 0.02
+
+
+def test_inclined_film_script_runs(tmp_path):
+    """The film-flow demonstration script at 6 cells: it writes its summary."""
+    out = tmp_path / "film"
+    cmd = [sys.executable, os.path.join(ROOT, "scenes", "inclined_film.py"), "--cells", "6",
+           "--fluid", "newtonian", "--out", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "PYTHONPATH": ROOT})
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert "newtonian" in json.dumps(summary)

@@ -1,28 +1,19 @@
 """The free-surface time loop: free fall, rigid landing, symmetry, reproducibility, volume,
 and the paper's qualitative results, on small versions of the paper's scenes."""
 
-import importlib.util
-import math
 import os
 
 import numpy as np
 import pytest
 
 import taichi_vp as vp
+from taichi_vp.scenes import load as load_scene
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _scene_module(name):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "scenes",
-                                                                     name + ".py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-slump = _scene_module("slump_test")
-sphere = _scene_module("falling_sphere")
+slump = load_scene("slump")
+sphere = load_scene("sphere")
 
 
 def test_free_fall_is_exact_until_contact():

@@ -1,0 +1,158 @@
+"""The command line: ``taichi-vp`` (or ``python -m taichi_vp``).
+
+    taichi-vp run SCENE [scene options]     a scene by name (slump_test, falling_sphere,
+                                            inclined_film; or slump, sphere, film) or by the
+                                            path of a scene script; options go to the scene
+    taichi-vp render RUN_DIR [--color speed|potential|solid] [--every K] [--out DIR]
+    taichi-vp compare RUN_DIR... [--time T] [--out FILE]
+    taichi-vp info                          versions, backends, devices
+
+A user's mistake (unknown scene or option, impossible parameter, missing run directory) ends
+with one line on stderr, ``error: ...``, and exit code 2; a failed run with exit code 1.
+"""
+
+import os
+import platform
+import runpy
+import shutil
+import subprocess
+import sys
+
+from .runner import OneLineParser
+
+
+def _fail(message: str, code: int = 2):
+    sys.stderr.write(f"error: {message}\n")
+    sys.exit(code)
+
+
+def cmd_run(args, rest):
+    from .scenes import load
+
+    if args.scene.endswith(".py"):
+        if not os.path.exists(args.scene):
+            _fail(f"no scene script {args.scene}")
+        old = sys.argv
+        sys.argv = [args.scene] + rest
+        try:
+            runpy.run_path(args.scene, run_name="__main__")
+        finally:
+            sys.argv = old
+        return
+    try:
+        module = load(args.scene)
+    except KeyError as err:
+        _fail(err.args[0])
+    module.main(rest)
+
+
+def cmd_render(args, rest):
+    from . import render
+
+    if rest:
+        _fail(f"unrecognized arguments: {' '.join(rest)}")
+    try:
+        result = render.render_run(args.run_dir, args.out, color=args.color, every=args.every,
+                                   animation=not args.no_animation, fps=args.fps)
+    except render.RenderError as err:
+        _fail(str(err))
+    for key, value in result.items():
+        if key == "frames":
+            print(f"{len(value)} frames: {os.path.dirname(value[0])}/")
+        else:
+            print(f"{key}: {value}")
+
+
+def cmd_compare(args, rest):
+    from . import render
+
+    if rest:
+        _fail(f"unrecognized arguments: {' '.join(rest)}")
+    try:
+        path = render.compare(args.run_dirs, args.time, args.out, color=args.color)
+    except render.RenderError as err:
+        _fail(str(err))
+    print(path)
+
+
+def cmd_info(args, rest):
+    import numpy
+    import taichi as ti
+
+    from . import __version__
+
+    lines = [f"taichi_vp {__version__}", f"python {platform.python_version()} "
+             f"({platform.system()} {platform.machine()}, {os.cpu_count()} CPU cores)",
+             f"taichi {'.'.join(str(v) for v in ti.__version__)}", f"numpy {numpy.__version__}"]
+    from importlib.metadata import PackageNotFoundError, version
+
+    for mod in ("meshio", "pyvista", "vtk", "rich"):
+        try:
+            lines.append(f"{mod} {version(mod)}")
+        except PackageNotFoundError:
+            lines.append(f"{mod}: not installed")
+    try:
+        import imageio_ffmpeg  # noqa: F401
+
+        lines.append("animations: MP4 (imageio-ffmpeg)")
+    except ImportError:
+        lines.append("animations: GIF (install imageio and imageio-ffmpeg for MP4)")
+    core = ti._lib.core
+    # (with_opengl() crashes once VTK has loaded its OpenGL: not asked)
+    backends = ["cpu"] + [name for name in ("cuda", "vulkan", "metal")
+                          if getattr(core, f"with_{name}", lambda: False)()]
+    lines.append(f"Taichi backends available: {', '.join(backends)}")
+    if shutil.which("nvidia-smi"):
+        out = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True).stdout
+        lines += [f"GPU: {g}" for g in out.strip().splitlines()] or ["GPU: none found"]
+    else:
+        lines.append("GPU: no nvidia-smi (no NVIDIA driver); --arch gpu falls back to the CPU")
+    lines.append("offline kernel cache: "
+                 + os.environ.get("TAICHI_VP_CACHE", "Taichi's default (~/.cache/taichi)"))
+    print("\n".join(lines))
+
+
+def parser():
+    p = OneLineParser(prog="taichi-vp", description="Non-Newtonian free-surface flow in 3-D "
+                      "by a variational stress solve.")
+    sub = p.add_subparsers(dest="command", parser_class=OneLineParser)
+    r = sub.add_parser("run", help="run a scene (options after the name go to the scene)")
+    r.add_argument("scene", help="slump_test, falling_sphere, inclined_film, or a .py path")
+    d = sub.add_parser("render", help="images and an animation of a run")
+    d.add_argument("run_dir")
+    d.add_argument("--out", default=None, help="directory (default RUN_DIR/render)")
+    d.add_argument("--color", choices=("speed", "potential", "solid"), default="speed")
+    d.add_argument("--every", type=int, default=1, help="render every K-th frame")
+    d.add_argument("--fps", type=float, default=10.0)
+    d.add_argument("--no-animation", action="store_true")
+    c = sub.add_parser("compare", help="runs side by side at one time")
+    c.add_argument("run_dirs", nargs="+")
+    c.add_argument("--time", type=float, default=None, help="time (s; default the latest "
+                   "all runs reached)")
+    c.add_argument("--out", default="compare.png")
+    c.add_argument("--color", choices=("speed", "potential", "solid"), default="speed")
+    sub.add_parser("info", help="versions, backends and devices")
+    return p
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = parser()
+    if argv[:1] == ["run"]:
+        # everything after the scene name belongs to the scene
+        args = p.parse_args(argv[:2])
+        rest = argv[2:]
+    else:
+        args, rest = p.parse_args(argv), []
+    if args.command is None:
+        p.print_help()
+        sys.exit(2)
+    try:
+        {"run": cmd_run, "render": cmd_render, "compare": cmd_compare,
+         "info": cmd_info}[args.command](args, rest)
+    except KeyboardInterrupt:
+        _fail("interrupted", 130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""A fluid sphere falling onto the floor (the paper's section 5 scene).
+
+Box 1.0 m cube, 50 cells along its edge (h = 20 mm), rho = 1000 kg/m^3, mubar = 50 Pa s;
+Newtonian, Bingham Y = 500 Pa, dilatant n = 1.2, pseudoplastic n = 0.8. The sphere (radius
+0.2 m, centre (0.5, 0.5, 0.5) m, at rest at t = 0; the paper's figure with its size is lost)
+touches the floor near t = 0.25 s; compared at t = 0.4 s. One quarter is modelled: the two
+vertical planes through the centre are symmetry planes.
+
+Writes DIR/summary.json (height_final_m: top of the fluid above the floor; centre_of_mass_z_m;
+spread_mm: diameter of the fluid's footprint), DIR/history.csv and DIR/frames/.
+
+    python scenes/falling_sphere.py --fluid newtonian --res 50 --t-end 0.4 --out runs/sphere
+"""
+
+import numpy as np
+
+import taichi_vp as vp
+from taichi_vp.runner import scene_parser, scene_main, common_overrides
+from taichi_vp.shapes import Sphere
+
+DENSITY = 1000.0
+MUBAR = 50.0
+YIELD_STRESS = 500.0
+RADIUS = 0.2
+CENTRE_Z = 0.5
+
+
+def build(fluid: str = "bingham", res: int = 50, t_end: float = 0.4, frame_dt: float = 0.02,
+          **overrides) -> vp.Scene:
+    """The quarter scene; ``res`` counts cells along the full 1 m box edge."""
+    return vp.Scene(box=(0.5, 0.5, 1.0), resolution=int(res),
+                    shapes=Sphere((0.0, 0.0, CENTRE_Z), RADIUS),
+                    fluid=vp.paper_fluid(fluid, MUBAR, YIELD_STRESS), density=DENSITY,
+                    walls={"x-": "symmetry", "y-": "symmetry"}, t_end=t_end,
+                    frame_dt=frame_dt, name=f"sphere_{fluid}", **overrides)
+
+
+def measure(sim) -> dict:
+    x = sim.positions()
+    r = sim.radius
+    return {"height_final_m": float(x[:, 2].max()) + r,
+            "bottom_m": float(x[:, 2].min()) - r,
+            "centre_of_mass_z_m": float(x[:, 2].mean()),
+            "spread_mm": 2000.0 * (float(np.hypot(x[:, 0], x[:, 1]).max()) + r)}
+
+
+def main(argv=None) -> dict:
+    p = scene_parser("Falling fluid sphere (quarter domain, the paper's parameters).", 50, 0.4,
+                     0.02)
+    return scene_main(p, argv, lambda a: build(a.fluid, a.res, a.t_end, a.frame_dt,
+                                               **common_overrides(a)),
+                      measure, "runs/sphere_{fluid}")
+
+
+if __name__ == "__main__":
+    main()
