@@ -301,7 +301,8 @@ def common_overrides(args) -> dict:
     from .stress_solve import SolverOptions
 
     return dict(cfl=args.cfl, phi_rule=args.phi_rule,
-                solver=SolverOptions(tol=args.tol, max_newton=30, on_failure="ignore"))
+                solver=SolverOptions(tol=args.tol, max_newton=30, max_cg=300,
+                                     on_failure="ignore"))
 
 
 def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
