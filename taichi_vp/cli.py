@@ -91,12 +91,10 @@ def cmd_info(args, rest):
             lines.append(f"{mod} {version(mod)}")
         except PackageNotFoundError:
             lines.append(f"{mod}: not installed")
-    try:
-        import imageio_ffmpeg  # noqa: F401
+    from .render import can_write_mp4
 
-        lines.append("animations: MP4 (imageio-ffmpeg)")
-    except ImportError:
-        lines.append("animations: GIF (install imageio and imageio-ffmpeg for MP4)")
+    lines.append("animations: MP4 (imageio-ffmpeg)" if can_write_mp4() else
+                 "animations: GIF (pip install 'taichi_vp[video]' for MP4)")
     core = ti._lib.core
     # (with_opengl() crashes once VTK has loaded its OpenGL: not asked)
     backends = ["cpu"] + [name for name in ("cuda", "vulkan", "metal")

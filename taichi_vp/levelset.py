@@ -42,7 +42,7 @@ import numpy as np
 import taichi as ti
 
 from .boundaries import PERIODIC
-from .layout import PAD, VELOCITY_OFFSET
+from .layout import PAD
 from . import operators as ops
 
 FRACTION_RULES = ("paper", "supersample")
@@ -63,6 +63,18 @@ def _cell(phi: ti.template(), L, n, walls):
     return phi[L + PAD]
 
 
+@ti.func
+def _window_cell(L, n, walls):
+    """Cell index L wrapped on periodic axes, and whether it is a cell of the window."""
+    inside = True
+    for d in ti.static(range(3)):
+        if walls[2 * d] == PERIODIC:
+            L[d] = L[d] - n[d] * ti.floor(L[d] / n[d], ti.i32)
+        if L[d] < 0 or L[d] > n[d] - 1:
+            inside = False
+    return L, inside
+
+
 @ti.kernel
 def phi_from_particles(x: ti.types.ndarray(), phi: ti.types.ndarray(), origin: vec3,
                        h: float, r: float, cap: float, walls: ops.walls_t):
@@ -77,13 +89,7 @@ def phi_from_particles(x: ti.types.ndarray(), phi: ti.types.ndarray(), origin: v
         for o in range(64):
             L = base + ti.Vector([o % 4 - 1, (o // 4) % 4 - 1, o // 16 - 1])
             dist = ((L.cast(float) - g).norm()) * h - r
-            for d in ti.static(range(3)):
-                if walls[2 * d] == PERIODIC:
-                    L[d] = L[d] - n[d] * ti.floor(L[d] / n[d], ti.i32)
-            inside = True
-            for d in ti.static(range(3)):
-                if L[d] < 0 or L[d] > n[d] - 1:
-                    inside = False
+            L, inside = _window_cell(L, n, walls)
             if inside:
                 ti.atomic_min(phi[L + PAD], dist)
 
@@ -116,13 +122,7 @@ def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), o
                 L = base + ti.Vector([o % K, (o // K) % K, o // (K * K)]) - reach
                 rel = (L.cast(float) - g) * h          # cell centre - particle (m)
                 s2 = rel.norm_sqr() / (radius * radius)
-                for d in ti.static(range(3)):
-                    if walls[2 * d] == PERIODIC:
-                        L[d] = L[d] - n[d] * ti.floor(L[d] / n[d], ti.i32)
-                inside = True
-                for d in ti.static(range(3)):
-                    if L[d] < 0 or L[d] > n[d] - 1:
-                        inside = False
+                L, inside = _window_cell(L, n, walls)
                 if inside and s2 < 1.0:
                     k = (1.0 - s2) ** 3
                     ksum[L + PAD] += k
@@ -285,15 +285,21 @@ def redistance(phi, tmp, flag, h, cap, walls, rounds=1):
 # ---------------------------------------------------------------------------------------
 # fluid fractions
 # ---------------------------------------------------------------------------------------
+@ti.func
+def _in_window(L, n):
+    inside = True
+    for d in ti.static(range(3)):
+        if L[d] < 0 or L[d] > n[d] - 1:
+            inside = False
+    return inside
+
+
 @ti.kernel
 def fractions_paper(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: float):
     n = ops._sizes(phi)
     for I in ti.grouped(wc):
         L = I - PAD
-        inside = True
-        for d in ti.static(range(3)):
-            if L[d] < 0 or L[d] > n[d] - 1:
-                inside = False
+        inside = _in_window(L, n)
         wc[I] = ti.select(inside, ti.math.clamp(0.5 - phi[I] / h, 0.0, 1.0), 0.0)
 
 
@@ -303,10 +309,7 @@ def fractions_supersample(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: fl
     n = ops._sizes(phi)
     for I in ti.grouped(wc):
         L = I - PAD
-        inside = True
-        for d in ti.static(range(3)):
-            if L[d] < 0 or L[d] > n[d] - 1:
-                inside = False
+        inside = _in_window(L, n)
         w = 0.0
         if inside:
             hs = h / s

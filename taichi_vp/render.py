@@ -157,20 +157,26 @@ def _tmp(path):
     return path[:-4] + ".tmp.png"
 
 
+def can_write_mp4() -> bool:
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("imageio", "imageio_ffmpeg"))
+
+
 def write_animation(pngs, out_base: str, fps: float = 10.0) -> str:
     """An MP4 (imageio-ffmpeg) or, without it, an animated GIF (Pillow) of the PNGs."""
     if not pngs:
         raise RenderError("no frames to animate")
-    try:
+    if can_write_mp4():
         import imageio.v2 as imageio
-        import imageio_ffmpeg  # noqa: F401
 
         path = out_base + ".mp4"
-        with imageio.get_writer(path, fps=fps, macro_block_size=1) as w:
+        with imageio.get_writer(path + ".tmp.mp4", fps=fps, macro_block_size=1) as w:
             for p in pngs:
                 w.append_data(imageio.imread(p))
+        os.replace(path + ".tmp.mp4", path)
         return path
-    except ImportError:
+    else:
         from PIL import Image
 
         path = out_base + ".gif"

@@ -53,10 +53,9 @@ def _measures(s):
 def empty_box_ratio(res, t_end):
     """Time per step of the Newtonian slump in its box and in a box twice as long in x and
     y (4x the box, more than twice its empty part), same cells of fluid."""
+    sys.path.insert(0, ROOT)
     import taichi_vp as vp
-
-    sys.path.insert(0, os.path.join(ROOT, "scenes"))
-    import slump_test
+    from taichi_vp.scenes import slump_test
 
     vp.init("cpu", "f64")
     times = {}
@@ -71,6 +70,8 @@ def empty_box_ratio(res, t_end):
         t0 = time.perf_counter()
         n0 = sim.step_count
         sim.run_to(t_end)
+        if sim.step_count == n0:
+            raise SystemExit(f"--empty-box-t {t_end} s is one step: give it more time")
         times[name] = ((time.perf_counter() - t0) / (sim.step_count - n0),
                        sim.step_count - n0, tuple(sim.win.n), big.cells)
     return times
@@ -114,6 +115,9 @@ def main(argv=None):
             f"{n / max(st, 1):.1f} | {c} | {c / max(n, 1):.0f} | {s['solver_failures']} | "
             f"{100 * s['largest_volume_drift']:.2f} % | {_measures(s)} | "
             + " | ".join(f"{100 * split[k] / total:.0f} %" for k in SPLITS) + " |")
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write("\n".join(lines) + "\n")
     if args.empty_box_t > 0:
         times = empty_box_ratio(args.res, args.empty_box_t)
         (a, na, wa, ca), (b, nb, wb, cb) = times["box"], times["box x4"]
