@@ -34,8 +34,9 @@ def main(argv=None):
             runs[scene, fluid] = out
             if args.skip_runs:
                 continue
+            res = args.res - args.res % 2 if scene == "falling_sphere" else args.res
             cmd = [sys.executable, "-m", "taichi_vp", "run", scene, "--fluid", fluid,
-                   "--res", str(args.res), "--t-end", str(t_end), "--frame-dt", str(frame_dt),
+                   "--res", str(res), "--t-end", str(t_end), "--frame-dt", str(frame_dt),
                    "--out", out, "--quiet"]
             print("+", " ".join(cmd[2:]), flush=True)
             subprocess.run(cmd, check=True, env={**os.environ, "PYTHONPATH": ROOT})
