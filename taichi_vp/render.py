@@ -103,7 +103,7 @@ def _read(path):
     return pv.read(path)
 
 
-def _scene_plotter(pl, summary, surf, color):
+def _scene_plotter(pl, summary, surf, color, top=None, bar=True):
     pv = _pv()
     lo, hi = _extent(summary)
     size = hi - lo
@@ -115,14 +115,26 @@ def _scene_plotter(pl, summary, surf, color):
         if key is None or key not in surf.point_data:
             pl.add_mesh(surf, color=FLUID, smooth_shading=True, specular=0.3)
         else:
-            vals = np.asarray(surf.point_data[key])
-            top = float(np.percentile(vals, 99)) if vals.size else 1.0
+            if top is None:
+                top = _top(surf, key)
             pl.add_mesh(surf, scalars=key, cmap=cmap, clim=(0.0, max(top, 1e-12)),
-                        smooth_shading=True, specular=0.3,
-                        scalar_bar_args={"title": title, "vertical": True,
-                                         "color": "black"})
+                        smooth_shading=True, specular=0.3, show_scalar_bar=bar,
+                        scalar_bar_args={"title": title, "vertical": True, "color": "black",
+                                         "position_x": 0.8, "position_y": 0.1,
+                                         "width": 0.08, "height": 0.6})
     pl.camera_position = camera(summary)
     pl.enable_lightkit()
+
+
+def _top(surf, key):
+    """The colour scale's top: the 99th percentile, so a few splashes do not wash it out."""
+    vals = np.asarray(surf.point_data[key]) if key in surf.point_data else np.zeros(0)
+    return float(np.percentile(vals, 99)) if vals.size else 1.0
+
+
+def _label(summary):
+    name = summary.get("scene", "")
+    return name.split("_", 1)[1] if "_" in name else summary.get("fluid_kind", name)
 
 
 def render_frame(run_dir: str, frame: "int | None" = None, color: str = "speed",
@@ -145,7 +157,7 @@ def render_frame(run_dir: str, frame: "int | None" = None, color: str = "speed",
     pl = pv.Plotter(off_screen=True, window_size=window_size)
     pl.set_background(BACKGROUND)
     _scene_plotter(pl, summary, surf, color)
-    pl.add_text(f"{summary.get('fluid_kind', '')}  t = {frame_time(summary, frame):.3f} s",
+    pl.add_text(f"{_label(summary)}  t = {frame_time(summary, frame):.3f} s",
                 font_size=12, color="black")
     pl.screenshot(_tmp(out_png))
     pl.close()
@@ -252,7 +264,7 @@ def render_section(run_dir: str, frame: "int | None" = None, out_png: "str | Non
             lines = pts.contour([tau], scalars="sqrtJ2_Pa")
             if lines.n_points:
                 pl.add_mesh(lines, color="white", line_width=3)
-    pl.add_text(f"{summary.get('fluid_kind', '')} section, t = "
+    pl.add_text(f"{_label(summary)} section, t = "
                 f"{frame_time(summary, frame):.3f} s; white: yield surface", font_size=11,
                 color="black")
     pl.view_vector((0, -1, 0) if normal == "y" else (1, 0, 0), viewup=(0, 0, 1))
@@ -280,13 +292,16 @@ def compare(run_dirs, time: "float | None" = None, out_png: str = "compare.png",
     n = len(run_dirs)
     pl = pv.Plotter(off_screen=True, shape=(1, n), window_size=window_size or (480 * n, 480))
     pl.set_background(BACKGROUND)
-    for i, (r, s, f) in enumerate(zip(run_dirs, summaries, frames)):
+    picked = []
+    for r, s, f in zip(run_dirs, summaries, frames):
         k = min(f, key=lambda k: abs(frame_time(s, k) - time))
+        picked.append((k, _polydata(_read(os.path.join(r, "frames", f"surface_{k:04d}.vtu")))))
+    key = COLOURS[color][0]
+    top = max(_top(surf, key) for _, surf in picked) if key else None
+    for i, (s, (k, surf)) in enumerate(zip(summaries, picked)):
         pl.subplot(0, i)
-        surf = _polydata(_read(os.path.join(r, "frames", f"surface_{k:04d}.vtu")))
-        _scene_plotter(pl, summaries[0], surf, color)
-        pl.add_text(f"{s.get('fluid_kind', os.path.basename(r))}\nt = {frame_time(s, k):.3f} s",
-                    font_size=11, color="black")
+        _scene_plotter(pl, summaries[0], surf, color, top, bar=(i == n - 1))
+        pl.add_text(f"{_label(s)}\nt = {frame_time(s, k):.3f} s", font_size=11, color="black")
     pl.link_views()
     os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)
     pl.screenshot(_tmp(out_png))

@@ -59,8 +59,10 @@ def main(argv=None):
     with open(os.path.join(args.out, "README.md"), "w") as f:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                                 text=True, cwd=ROOT).stdout.strip()
-        f.write(f"# Gallery\n\nMade by `python tools/make_gallery.py --res {args.res}` at commit "
-                f"{commit} in {time.perf_counter() - t0:.0f} s.\n\n")
+        how = ("rendered from the runs already in " + os.path.relpath(args.runs, ROOT)
+               if args.skip_runs else f"runs and renders took {time.perf_counter() - t0:.0f} s")
+        f.write(f"# Gallery\n\nMade by `python tools/make_gallery.py --res {args.res}` (the "
+                f"sphere at the even resolution below it) at commit {commit}; {how}.\n\n")
         for path in made:
             f.write(f"![{os.path.basename(path)}]({os.path.basename(path)})\n\n")
     print("\n".join(made))
