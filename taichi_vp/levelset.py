@@ -130,18 +130,10 @@ def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), o
 
 
 @ti.kernel
-def _average_serial(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarray(),
-                    origin: vec3, h: float, radius: float, walls: ops.walls_t,
-                    mirror: ops.walls_t, box: vec3):
-    ti.loop_config(serialize=True)
-    for p in range(x.shape[0]):
-        _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p)
-
-
-@ti.kernel
-def _average_atomic(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarray(),
-                    origin: vec3, h: float, radius: float, walls: ops.walls_t,
-                    mirror: ops.walls_t, box: vec3):
+def _average(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarray(),
+             origin: vec3, h: float, radius: float, walls: ops.walls_t, mirror: ops.walls_t,
+             box: vec3, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for p in range(x.shape[0]):
         _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p)
 
@@ -160,26 +152,23 @@ def _min_into(a: ti.types.ndarray(), out: ti.types.ndarray()):
         out[I] = ti.min(out[I], a[I])
 
 
-def phi_closed(x, phi, ksum, kx, origin, h, r, radius, rbar, cap, walls, mirror, box,
-               deterministic=True):
-    """Step 1, ``closed`` rule: the nearest-particle phi, with the gaps PIC opens between
-    clumping particles closed by the kernel-averaged field of Zhu & Bridson (2005):
-    ``phi = min(|x - x_p|min - r, |x - xbar| - rbar)``, xbar the (1 - s^2)^3-weighted mean of
-    the particles within ``radius`` of the cell centre. On a regular lattice the minimum is
-    the nearest rule exactly (``rbar`` is calibrated so the averaged surface sits at the same
-    place, :func:`calibrate_rbar`). ``mirror``: 1 on the window sides that are box walls
-    (particles are mirrored there: a wall is not a surface); ``box``: the box size (m);
-    ``ksum`` and ``kx`` are scratch."""
+def phi_averaged(x, phi, ksum, kx, origin, h, radius, rbar, cap, walls, mirror, box,
+                 r_nearest=None, deterministic=True):
+    """Step 1, ``averaged`` rule (Zhu & Bridson 2005): ``phi = |x - xbar| - rbar``, xbar the
+    (1 - s^2)^3-weighted mean of the particles within ``radius`` of the cell centre; ``rbar``
+    is calibrated so a flat lattice surface sits where the nearest rule puts it
+    (:func:`calibrate_rbar`). With ``r_nearest`` (the ``closed`` rule) phi is the minimum of
+    that and the nearest-particle rule with radius r_nearest. ``mirror``: 1 on the window
+    sides that are box walls (particles are mirrored there: a wall is not a surface);
+    ``box``: the box size (m); ``ksum`` and ``kx`` are scratch. ``deterministic`` sums in
+    particle order (bit-reproducible), else with atomics (GPU)."""
     ksum.fill(0)
     kx.fill(0)
-    if deterministic:
-        _average_serial(x, ksum, kx, origin, h, radius, walls, mirror, box)
-    else:
-        _average_atomic(x, ksum, kx, origin, h, radius, walls, mirror, box)
-    if r is None:
+    _average(x, ksum, kx, origin, h, radius, walls, mirror, box, bool(deterministic))
+    if r_nearest is None:
         _average_phi(ksum, kx, phi, rbar, cap)
     else:
-        phi_from_particles(x, phi, origin, h, r, cap, walls)
+        phi_from_particles(x, phi, origin, h, r_nearest, cap, walls)
         _average_phi(ksum, kx, ksum, rbar, cap)
         _min_into(ksum, phi)
 
@@ -401,7 +390,7 @@ def extrapolate(vel, tag, phi, layers, walls):
 
 
 def calibrate_rbar(h: float, per_axis: int, radius: float, r: float) -> float:
-    """rbar for :func:`phi_closed`: the value that puts the surface of a flat half-space of
+    """rbar for :func:`phi_averaged`: the value that puts the surface of a flat half-space of
     lattice particles (``per_axis`` per cell edge, outermost layer half a spacing below a cell
     face) at distance ``r`` beyond the outermost layer, as the nearest-particle rule does."""
     s = h / per_axis

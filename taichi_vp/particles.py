@@ -162,16 +162,10 @@ def _scatter(x: ti.template(), v: ti.template(), acc: ti.template(), wsum: ti.te
 
 
 @ti.kernel
-def _p2g_serial(x: ti.types.ndarray(), v: ti.types.ndarray(), acc: ti.types.ndarray(),
-                wsum: ti.types.ndarray(), origin: vec3, inv_h: float, walls: ops.walls_t):
-    ti.loop_config(serialize=True)
-    for p in range(x.shape[0]):
-        _scatter(x, v, acc, wsum, origin, inv_h, walls, p)
-
-
-@ti.kernel
-def _p2g_atomic(x: ti.types.ndarray(), v: ti.types.ndarray(), acc: ti.types.ndarray(),
-                wsum: ti.types.ndarray(), origin: vec3, inv_h: float, walls: ops.walls_t):
+def _p2g(x: ti.types.ndarray(), v: ti.types.ndarray(), acc: ti.types.ndarray(),
+         wsum: ti.types.ndarray(), origin: vec3, inv_h: float, walls: ops.walls_t,
+         serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for p in range(x.shape[0]):
         _scatter(x, v, acc, wsum, origin, inv_h, walls, p)
 
@@ -196,11 +190,19 @@ def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, determi
     ``deterministic`` sums in particle order (bit-reproducible); else atomics (GPU)."""
     acc.fill(0)
     wsum.fill(0)
-    if deterministic:
-        _p2g_serial(x, v, acc, wsum, origin, inv_h, walls)
-    else:
-        _p2g_atomic(x, v, acc, wsum, origin, inv_h, walls)
+    _p2g(x, v, acc, wsum, origin, inv_h, walls, bool(deterministic))
     _normalise(acc, wsum, vel, known, walls)
+
+
+@ti.kernel
+def bounds(x: ti.types.ndarray()) -> ti.types.vector(6, float):
+    """(min x, min y, min z, max x, max y, max z) of the particle positions (m)."""
+    b = ti.Vector([1e30, 1e30, 1e30, -1e30, -1e30, -1e30])
+    for p in range(x.shape[0]):
+        for d in ti.static(range(3)):
+            ti.atomic_min(b[d], x[p][d])
+            ti.atomic_max(b[d + 3], x[p][d])
+    return b
 
 
 @ti.kernel

@@ -322,18 +322,15 @@ class Simulation:
         self.last = None
         self.win = None
         self._choose_window()
-        self._particles_to_grid()
-        self._surface()
-        ls.extrapolate(self.win.u_adv, self.win.tag, self.win.phi, self.layers,
-                       self.win.grid.walls_vec)
+        self._grid_from_particles()
         self.volume_initial = self.volume()
         self.shape_volume = sc.shape.volume
 
     # -- the window ------------------------------------------------------------------------
     def _needed(self):
-        xs = self.x.to_numpy()
-        lo = np.floor(xs.min(axis=0) * self.inv_h).astype(int) - self.margin
-        hi = np.floor(xs.max(axis=0) * self.inv_h).astype(int) + 1 + self.margin
+        b = pt.bounds(self.x).to_numpy()
+        lo = np.floor(b[:3] * self.inv_h).astype(int) - self.margin
+        hi = np.floor(b[3:] * self.inv_h).astype(int) + 1 + self.margin
         N = np.array(self.scene.cells)
         for d in range(3):
             if self.scene.walls.periodic(d):
@@ -418,10 +415,7 @@ class Simulation:
         self.t = float(st["t"])
         self.step_count = int(st["step_count"])
         self.win = self._make_window(st["window_lo"], st["window_n"])
-        self._particles_to_grid()
-        self._surface()
-        ls.extrapolate(self.win.u_adv, self.win.tag, self.win.phi, self.layers,
-                       self.win.grid.walls_vec)
+        self._grid_from_particles()
         self.win.solver.sigma.from_numpy(np.asarray(st["sigma"]))
         self.volume_initial = float(st["volume_initial"])
         self.positions_initial = np.asarray(st["positions_initial"])
@@ -438,10 +432,10 @@ class Simulation:
         w, sc = self.win, self.scene
         origin = w.origin(self.h)
         if sc.phi_rule in ("closed", "averaged"):
-            r = self.radius if sc.phi_rule == "closed" else None
-            ls.phi_closed(self.x, w.phi, w.tmp, w.acc, origin, self.h, r, self.kernel_radius,
-                          self.rbar, self.cap, w.grid.walls_vec, w.mirror, self.box_vec,
-                          self.deterministic)
+            ls.phi_averaged(self.x, w.phi, w.tmp, w.acc, origin, self.h, self.kernel_radius,
+                            self.rbar, self.cap, w.grid.walls_vec, w.mirror, self.box_vec,
+                            self.radius if sc.phi_rule == "closed" else None,
+                            self.deterministic)
         else:
             ls.phi_from_particles(self.x, w.phi, origin, self.h, self.radius, self.cap,
                                   w.grid.walls_vec)
@@ -537,6 +531,15 @@ class Simulation:
                              tuple(int(v) for v in w.n))
         return self.last
 
+    def _grid_from_particles(self):
+        """What the window holds at the start of a step, from the particles alone: the
+        advected velocity (extrapolated), phi and the fractions. (The step does the same,
+        timed piece by piece.)"""
+        self._particles_to_grid()
+        self._surface()
+        ls.extrapolate(self.win.u_adv, self.win.tag, self.win.phi, self.layers,
+                       self.win.grid.walls_vec)
+
     def _particles_to_grid(self):
         w = self.win
         pt.particles_to_grid(self.x, self.v, w.acc, w.wsum, w.u_adv, w.tag, w.origin(self.h),
@@ -578,9 +581,9 @@ class Simulation:
                         0.5 * (w[:, :, 1:] + w[:, :, :-1])], axis=-1)
         W = self.fractions()
         vel = np.where(W[..., None] > 0, vel, 0.0)
+        f, q = self.win.solver.cell_invariants()
         return {"fluid_fraction": W, "pressure_Pa": self.pressure(),
-                "f_sqrtJ2_Pa_s": self.potential(),
-                "sqrtJ2_Pa": self.win.solver.sqrt_j2_cell().astype(float),
+                "f_sqrtJ2_Pa_s": f.astype(float), "sqrtJ2_Pa": q.astype(float),
                 "velocity_m_s": vel, "speed_m_s": np.linalg.norm(vel, axis=-1)}
 
     def face_velocity_weights(self):

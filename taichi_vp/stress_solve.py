@@ -159,20 +159,18 @@ class StressSolver:
         tr = e["sxx_cell"] + e["syy_cell"] + e["szz_cell"]
         return np.where(wc > 0, tr / np.where(wc > 0, wc, 1.0), 0.0)
 
-    def potential_cell(self) -> np.ndarray:
-        """f(sqrt J2) (Pa/s) at cells (the paper's Fig. 7 quantity), 0 without fluid."""
+    def cell_invariants(self):
+        """(f(sqrt J2) in Pa/s, the paper's Fig. 7 quantity; sqrt J2 in Pa) at cells, both 0
+        without fluid; yielded where sqrt J2 exceeds the shear yield stress Y/sqrt 3."""
         ops.fill_stress_ghosts(self.sigma, self.grid.walls_vec)
         _cell_potential(self.sigma, self.grid.w_cell, self.coef, self.rheology.kind,
                         *self._params)
-        return self.grid.unpad(self.coef.to_numpy()[..., 2], CELL_OFFSET)
+        c = self.grid.unpad(self.coef.to_numpy(), CELL_OFFSET)
+        return c[..., 2], c[..., 3]
 
-    def sqrt_j2_cell(self) -> np.ndarray:
-        """sqrt J2 (Pa) of the stress at cells, 0 without fluid (yielded where it exceeds
-        the shear yield stress Y/sqrt 3)."""
-        ops.fill_stress_ghosts(self.sigma, self.grid.walls_vec)
-        _cell_potential(self.sigma, self.grid.w_cell, self.coef, self.rheology.kind,
-                        *self._params)
-        return self.grid.unpad(self.coef.to_numpy()[..., 3], CELL_OFFSET)
+    def potential_cell(self) -> np.ndarray:
+        """f(sqrt J2) (Pa/s) at cells, 0 without fluid (see :meth:`cell_invariants`)."""
+        return self.cell_invariants()[0]
 
     def dual_value(self, dt: float) -> float:
         """Phi(sigma) at the current stresses and u* (for checks; the solver never needs it)."""

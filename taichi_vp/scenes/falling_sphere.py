@@ -28,10 +28,7 @@ CENTRE_Z = 0.5
 def build(fluid: str = "bingham", res: int = 50, t_end: float = 0.4, frame_dt: float = 0.02,
           **overrides) -> vp.Scene:
     """The quarter scene; ``res`` counts cells along the full 1 m box edge (even: the
-    quarter's edge is half of it)."""
-    if int(res) % 2:
-        raise vp.SceneError(f"res must be even for the quarter sphere box (half of the 1 m "
-                            f"edge must be whole cells), got {res}")
+    quarter's edge is half of it, and the Scene says so otherwise)."""
     return vp.Scene(box=(0.5, 0.5, 1.0), resolution=int(res),
                     shapes=Sphere((0.0, 0.0, CENTRE_Z), RADIUS),
                     fluid=vp.paper_fluid(fluid, MUBAR, YIELD_STRESS), density=DENSITY,
