@@ -11,8 +11,9 @@ liquid.
      matter).
    * ``averaged`` (the default, after Zhu & Bridson 2005): phi = |x - xbar| - rbar, xbar the
      (1 - s^2)^3-weighted mean of the particles within 2h of the point, particles mirrored
-     across the box walls; rbar is calibrated so a flat lattice surface sits where the
-     nearest rule puts it (:func:`calibrate_rbar`).
+     across the box walls; rbar is calibrated so a flat lattice surface's zero crossing sits
+     where the nearest rule puts it (:func:`calibrate_rbar`); its fractions sum 0.1 h lower
+     (not yet calibrated on that).
    * ``closed``: the minimum of the two.
 
    Why the default is not the paper's: PIC particles clump into streaks, the nearest rule
