@@ -21,6 +21,7 @@ import taichi as ti
 
 from .boundaries import NO_SLIP, PERIODIC
 from .layout import PAD, STRAIN_STENCIL, EDGE_CELLS, CELL_EDGES, STRESS_OFFSET
+from .reductions import sum_listed
 
 walls_t = ti.types.vector(6, ti.i32)
 
@@ -53,22 +54,24 @@ def _factor(kind):
 # ---------------------------------------------------------------------------------------
 # ghost layers
 # ---------------------------------------------------------------------------------------
-def fill_face_ghosts(vel, walls):
+@ti.kernel
+def fill_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
     """Fill the ghost faces of a face array (3 components) from the walls' rules
-    (axis by axis, so corner ghosts compose)."""
-    for d in range(3):
+    (axis by axis, so corner ghosts compose: the loops of one kernel run in order)."""
+    for d in ti.static(range(3)):
         _fill_face_ghosts_axis(vel, walls, d)
 
 
-def fold_face_ghosts(vel, walls):
+@ti.kernel
+def fold_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
     """Adjoint of :func:`fill_face_ghosts`: add what ghost faces hold into the faces they
     copy, with the same factors, and clear the ghosts (axes in reverse order)."""
-    for d in (2, 1, 0):
+    for d in ti.static((2, 1, 0)):
         _fold_face_ghosts_axis(vel, walls, d)
 
 
-@ti.kernel
-def _fill_face_ghosts_axis(vel: ti.types.ndarray(), walls: walls_t, d: ti.template()):
+@ti.func
+def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template()):
     for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
         nd = vel.shape[d] - 2 * PAD - 1
         kind_lo = walls[2 * d]
@@ -91,8 +94,8 @@ def _fill_face_ghosts_axis(vel: ti.types.ndarray(), walls: walls_t, d: ti.templa
                     vel[i_high][c] = fh * vel[i_last][c]
 
 
-@ti.kernel
-def _fold_face_ghosts_axis(vel: ti.types.ndarray(), walls: walls_t, d: ti.template()):
+@ti.func
+def _fold_face_ghosts_axis(vel: ti.template(), walls, d: ti.template()):
     for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
         nd = vel.shape[d] - 2 * PAD - 1
         kind_lo = walls[2 * d]
@@ -198,6 +201,45 @@ MODE_GRAD = 1     # out = -B vel + grad F(sigma)
 MODE_HESS = 2     # out = B vel + HessF(sigma) x + eps diag_b x
 
 
+@ti.func
+def _strain_potential_at(vel: ti.template(), sig: ti.template(), x: ti.template(),
+                         coef: ti.template(), ws: ti.template(), diag_b: ti.template(), I,
+                         inv_h, eps, mode: ti.template()):
+    """The six stress-space values of :func:`strain_plus_potential` at storage index I."""
+    r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for s in ti.static(range(6)):
+        w = ws[I][s]
+        if w > 0.0:
+            val = w * inv_h * strain_at(vel, I, s)
+            if ti.static(mode == MODE_GRAD):
+                val = -val
+            if ti.static(mode != MODE_STRAIN):
+                if ti.static(s < 3):
+                    qs = q_normal(sig[I][0], sig[I][1], sig[I][2])
+                    if ti.static(mode == MODE_GRAD):
+                        val += coef[I][0] * qs[s]
+                    else:
+                        qx = q_normal(x[I][0], x[I][1], x[I][2])
+                        val += coef[I][3] * qx[s] + coef[I][2] * qs[s]
+                else:
+                    sa = 0.0 * w
+                    sg = 0.0 * w
+                    for o in ti.static(EDGE_CELLS[s]):
+                        if ti.static(mode == MODE_GRAD):
+                            sa += coef[I + ti.Vector(o)][0]
+                        else:
+                            sa += coef[I + ti.Vector(o)][3]
+                        sg += coef[I + ti.Vector(o)][2]
+                    if ti.static(mode == MODE_GRAD):
+                        val += 0.25 * sa * sig[I][s]
+                    else:
+                        val += 0.25 * (sa * x[I][s] + sg * sig[I][s])
+                if ti.static(mode == MODE_HESS):
+                    val += eps * diag_b[I][s] * x[I][s]
+            r[s] = val
+    return r
+
+
 @ti.kernel
 def strain_plus_potential(vel: ti.types.ndarray(), sig: ti.types.ndarray(),
                           x: ti.types.ndarray(), coef: ti.types.ndarray(),
@@ -209,38 +251,23 @@ def strain_plus_potential(vel: ti.types.ndarray(), sig: ti.types.ndarray(),
     coef holds per cell (W f'/q, W (f'' - f'/q)/q^2, gamma, the Hessian's W f'/q) with ghost
     cells filled; gamma is beta * sigma^T Q x for the Hessian product."""
     for I in ti.grouped(ti.ndrange((1, ws.shape[0] - 1), (1, ws.shape[1] - 1), (1, ws.shape[2] - 1))):
-        r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        for s in ti.static(range(6)):
-            w = ws[I][s]
-            if w > 0.0:
-                val = w * inv_h * strain_at(vel, I, s)
-                if ti.static(mode == MODE_GRAD):
-                    val = -val
-                if ti.static(mode != MODE_STRAIN):
-                    if ti.static(s < 3):
-                        qs = q_normal(sig[I][0], sig[I][1], sig[I][2])
-                        if ti.static(mode == MODE_GRAD):
-                            val += coef[I][0] * qs[s]
-                        else:
-                            qx = q_normal(x[I][0], x[I][1], x[I][2])
-                            val += coef[I][3] * qx[s] + coef[I][2] * qs[s]
-                    else:
-                        sa = 0.0 * w
-                        sg = 0.0 * w
-                        for o in ti.static(EDGE_CELLS[s]):
-                            if ti.static(mode == MODE_GRAD):
-                                sa += coef[I + ti.Vector(o)][0]
-                            else:
-                                sa += coef[I + ti.Vector(o)][3]
-                            sg += coef[I + ti.Vector(o)][2]
-                        if ti.static(mode == MODE_GRAD):
-                            val += 0.25 * sa * sig[I][s]
-                        else:
-                            val += 0.25 * (sa * x[I][s] + sg * sig[I][s])
-                    if ti.static(mode == MODE_HESS):
-                        val += eps * diag_b[I][s] * x[I][s]
-                r[s] = val
+        out[I] = _strain_potential_at(vel, sig, x, coef, ws, diag_b, I, inv_h, eps, mode)
+
+
+@ti.kernel
+def hessian_listed(act: ti.types.ndarray(), n: ti.i32, vel: ti.types.ndarray(),
+                   sig: ti.types.ndarray(), x: ti.types.ndarray(), coef: ti.types.ndarray(),
+                   ws: ti.types.ndarray(), diag_b: ti.types.ndarray(),
+                   out: ti.types.ndarray(), inv_h: float, eps: float,
+                   part: ti.types.ndarray(), part2: ti.types.ndarray()) -> float:
+    """:func:`strain_plus_potential` in MODE_HESS at the listed indices only; returns
+    x . out summed over them (in a fixed order)."""
+    for k in range(n):
+        I = act[k]
+        r = _strain_potential_at(vel, sig, x, coef, ws, diag_b, I, inv_h, eps, MODE_HESS)
         out[I] = r
+        part[k] = (r * x[I]).sum()
+    return sum_listed(part, part2, n)
 
 
 @ti.kernel
@@ -248,12 +275,26 @@ def divergence_gather(sig: ti.types.ndarray(), ws: ti.types.ndarray(),
                       out: ti.types.ndarray(), inv_h: float):
     """out = B^T sig on every padded face, before folding the ghosts."""
     for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
-        t = ti.Vector([0.0, 0.0, 0.0])
-        for s in ti.static(range(6)):
-            for e in ti.static(STRAIN_STENCIL[s]):
-                J = I - ti.Vector(e[1])
-                t[e[0]] += e[2] * ws[J][s] * sig[J][s]
-        out[I] = t * inv_h
+        out[I] = _divergence_at(sig, ws, I) * inv_h
+
+
+@ti.kernel
+def divergence_gather_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray(),
+                             ws: ti.types.ndarray(), out: ti.types.ndarray(), inv_h: float):
+    """:func:`divergence_gather` at the listed indices only."""
+    for k in range(n):
+        I = act[k]
+        out[I] = _divergence_at(sig, ws, I) * inv_h
+
+
+@ti.func
+def _divergence_at(sig: ti.template(), ws: ti.template(), I):
+    t = ti.Vector([0.0, 0.0, 0.0]) * sig[I][0]
+    for s in ti.static(range(6)):
+        for e in ti.static(STRAIN_STENCIL[s]):
+            J = I - ti.Vector(e[1])
+            t[e[0]] += e[2] * ws[J][s] * sig[J][s]
+    return t
 
 
 @ti.kernel
@@ -279,9 +320,56 @@ def scaled_divergence(bt: ti.types.ndarray(), wf: ti.types.ndarray(),
                       out: ti.types.ndarray(), scale: float):
     """out = scale * bt / W_f on active faces, 0 elsewhere (dt M^-1 B^T x, scale = dt/rho)."""
     for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
-        r = ti.Vector([0.0, 0.0, 0.0])
-        for c in ti.static(range(3)):
-            w = wf[I][c]
-            if w > 0.0:
-                r[c] = scale * bt[I][c] / w
-        out[I] = r
+        out[I] = _scaled_at(bt, wf, I, scale)
+
+
+@ti.kernel
+def scaled_divergence_listed(act: ti.types.ndarray(), n: ti.i32, bt: ti.types.ndarray(),
+                             wf: ti.types.ndarray(), out: ti.types.ndarray(), scale: float):
+    """:func:`scaled_divergence` at the listed indices only."""
+    for k in range(n):
+        I = act[k]
+        out[I] = _scaled_at(bt, wf, I, scale)
+
+
+@ti.func
+def _scaled_at(bt: ti.template(), wf: ti.template(), I, scale):
+    r = ti.Vector([0.0, 0.0, 0.0]) * scale
+    for c in ti.static(range(3)):
+        w = wf[I][c]
+        if w > 0.0:
+            r[c] = scale * bt[I][c] / w
+    return r
+
+
+# ---------------------------------------------------------------------------------------
+# listed indices: where a product can be nonzero
+# ---------------------------------------------------------------------------------------
+@ti.kernel
+def mark_near_weights(wc: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.types.ndarray(),
+                      mark: ti.types.ndarray()):
+    """mark = 1 at the storage indices of the stencil kernels' loop range that lie within
+    one index (27-neighbourhood) of a nonzero cell, stress or face weight, else 0."""
+    for I in ti.grouped(mark):
+        mark[I] = 0
+    for I in ti.grouped(ti.ndrange((1, wc.shape[0] - 1), (1, wc.shape[1] - 1), (1, wc.shape[2] - 1))):
+        if wc[I] > 0.0 or ws[I].max() > 0.0 or wf[I].max() > 0.0:
+            for a, b, c in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+                J = I + ti.Vector([a, b, c])
+                if 1 <= J[0] < wc.shape[0] - 1 and 1 <= J[1] < wc.shape[1] - 1 and \
+                        1 <= J[2] < wc.shape[2] - 1:
+                    mark[J] = 1
+
+
+@ti.kernel
+def list_marked(mark: ti.types.ndarray(), act: ti.types.ndarray()) -> ti.i32:
+    """act[0 .. count) = the marked storage indices in index order; returns count."""
+    count = 0
+    ti.loop_config(serialize=True)
+    for i in range(mark.shape[0]):
+        for j in range(mark.shape[1]):
+            for k in range(mark.shape[2]):
+                if mark[i, j, k] != 0:
+                    act[count] = ti.Vector([i, j, k])
+                    count += 1
+    return count

@@ -1,4 +1,4 @@
-"""Marker particles and the Particle-In-Cell transfers (METHOD.md sections 2 and 3).
+"""Marker particles and the particle-grid transfers, PIC and APIC (METHOD.md sections 2 and 3).
 
 Particles live in Taichi ndarrays of 3-vectors (positions ``x`` in m, box coordinates, and
 velocities ``v`` in m/s), like the grid, so one compiled kernel serves every particle count.
@@ -10,13 +10,26 @@ follows the fluid, not the box.
   ball of radius ``r = h/4`` lies inside the shape (the box walls do not count as the fluid's
   boundary), so a cone is a cone and not a staircase.
 * ``grid_to_particles``: trilinear (isoparametric hexahedron) interpolation of the face
-  velocities, ghosts included, so walls act through their ghost rules.
+  velocities, ghosts included, so walls act through their ghost rules; for APIC also each
+  particle's affine matrix ``C`` (below).
 * ``advect``: 2nd-order Runge-Kutta (midpoint) in sub-steps, each clamped inside the walls
   (periodic axes wrap).
 * ``particles_to_grid``: the weighted average with the same weights; ``weights`` gets the
   sum of weights per face (0 where no particle reaches it).
 
-Transfers are chosen by name (:data:`TRANSFERS`); PIC is the default and the only one so far.
+Transfers are chosen by name (:data:`TRANSFERS`):
+
+* ``pic`` (the default, the paper's): particles carry only ``v_p``; P2G averages
+  ``w_ip^c v_p^c``.
+* ``apic`` (affine PIC, Jiang et al. 2015): each particle also carries, per face family
+  (velocity component) c, an affine vector ``c_p^c`` (1/s), row c of a 3x3 matrix ``C_p``.
+  G2P sets ``c_p^c = sum_i u_i^c grad w_ip^c`` with the gradient of the same trilinear
+  weights (the form that is right for multilinear weights; the ``D^-1`` form is for
+  quadratic and cubic kernels), i.e. the gradient of the interpolated field at ``x_p``. P2G
+  averages ``w_ip^c (v_p^c + c_p^c . (x_i^c - x_p))`` with the same normalisation, where
+  ``x_i^c - x_p`` is the true offset to the unwrapped node (before a periodic wrap). A
+  velocity field that is affine on the particles' stencils (a rigid motion, a uniform shear)
+  goes grid -> particles -> grid unchanged, which PIC's average smears.
 """
 
 import numpy as np
@@ -26,7 +39,7 @@ from .boundaries import PERIODIC
 from .layout import PAD, VELOCITY_OFFSET
 from . import operators as ops
 
-TRANSFERS = ("pic",)
+TRANSFERS = ("pic", "apic")
 
 # the 26 directions of the 3x3x3 neighbourhood, as unit vectors: the ball test of seeding
 _DIRS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
@@ -76,8 +89,9 @@ vec3 = ti.math.vec3
 
 
 @ti.func
-def _interp(vel: ti.template(), xl, inv_h, c: ti.template()):
-    """Trilinear interpolation of face component c at local position xl (m)."""
+def _interp(vel: ti.template(), xl, inv_h, c: ti.template(), affine: ti.template()):
+    """Trilinear interpolation of face component c at local position xl (m), as the 4-vector
+    (value, gradient): with ``affine`` the gradient is sum_i u_i grad w_i (1/s), else 0."""
     n = ops._sizes(vel)
     g = xl * inv_h - ti.Vector(VELOCITY_OFFSET[c])
     base = ti.floor(g, ti.i32)
@@ -85,17 +99,26 @@ def _interp(vel: ti.template(), xl, inv_h, c: ti.template()):
         base[d] = ti.math.clamp(base[d], -PAD, n[d] + PAD - 1)
     f = g - base
     acc = 0.0 * vel[base + PAD][c]
+    grad = ti.Vector([acc, acc, acc])
     for a, b, e in ti.static(ti.ndrange(2, 2, 2)):
-        wgt = (f[0] if a else 1.0 - f[0]) * (f[1] if b else 1.0 - f[1]) * \
-              (f[2] if e else 1.0 - f[2])
-        acc += wgt * vel[base + PAD + ti.Vector([a, b, e])][c]
-    return acc
+        wx = f[0] if a else 1.0 - f[0]
+        wy = f[1] if b else 1.0 - f[1]
+        wz = f[2] if e else 1.0 - f[2]
+        u = vel[base + PAD + ti.Vector([a, b, e])][c]
+        acc += wx * wy * wz * u
+        if ti.static(affine):
+            # d/dx of (1 - f) is -1/h, of f is +1/h
+            dw = ti.Vector([(1.0 if a else -1.0) * wy * wz, (1.0 if b else -1.0) * wx * wz,
+                            (1.0 if e else -1.0) * wx * wy]) * inv_h
+            grad += dw * u
+    return ti.Vector([acc, grad[0], grad[1], grad[2]])
 
 
 @ti.func
 def _velocity(vel: ti.template(), xl, inv_h):
-    return ti.Vector([_interp(vel, xl, inv_h, 0), _interp(vel, xl, inv_h, 1),
-                      _interp(vel, xl, inv_h, 2)])
+    return ti.Vector([_interp(vel, xl, inv_h, 0, False)[0],
+                      _interp(vel, xl, inv_h, 1, False)[0],
+                      _interp(vel, xl, inv_h, 2, False)[0]])
 
 
 @ti.func
@@ -109,11 +132,23 @@ def _keep_inside(x, box, walls, eps):
 
 
 @ti.kernel
-def grid_to_particles(x: ti.types.ndarray(), v: ti.types.ndarray(), vel: ti.types.ndarray(),
-                      origin: vec3, inv_h: float):
-    """v_p = the grid velocity interpolated at x_p (vel: window faces, ghosts filled)."""
+def _g2p(x: ti.types.ndarray(), v: ti.types.ndarray(), C: ti.types.ndarray(),
+         vel: ti.types.ndarray(), origin: vec3, inv_h: float, affine: ti.template()):
     for p in range(x.shape[0]):
-        v[p] = _velocity(vel, x[p] - origin, inv_h)
+        xl = x[p] - origin
+        s0 = _interp(vel, xl, inv_h, 0, affine)
+        s1 = _interp(vel, xl, inv_h, 1, affine)
+        s2 = _interp(vel, xl, inv_h, 2, affine)
+        v[p] = ti.Vector([s0[0], s1[0], s2[0]])
+        if ti.static(affine):
+            C[p] = ti.Matrix([[s0[1], s0[2], s0[3]], [s1[1], s1[2], s1[3]],
+                              [s2[1], s2[2], s2[3]]])
+
+
+def grid_to_particles(x, v, vel, origin, inv_h, C=None):
+    """v_p = the grid velocity interpolated at x_p (vel: window faces, ghosts filled). With
+    ``C`` (an (N,) ndarray of 3x3 matrices: APIC) also C_p[c, :] = sum_i u_i^c grad w_ip^c."""
+    _g2p(x, v, v if C is None else C, vel, origin, inv_h, C is not None)
 
 
 @ti.kernel
@@ -141,33 +176,42 @@ def _wrap(L, n, walls):
 
 
 @ti.func
-def _scatter(x: ti.template(), v: ti.template(), acc: ti.template(), wsum: ti.template(),
-             origin, inv_h, walls, p):
+def _scatter(x: ti.template(), v: ti.template(), C: ti.template(), acc: ti.template(),
+             wsum: ti.template(), origin, inv_h, walls, p, affine: ti.template()):
     n = ops._sizes(acc)
+    h = 1.0 / inv_h
     for c in ti.static(range(3)):
         g = (x[p] - origin) * inv_h - ti.Vector(VELOCITY_OFFSET[c])
         base = ti.floor(g, ti.i32)
         f = g - base
+        cp = ti.Vector([0.0, 0.0, 0.0])
+        if ti.static(affine):
+            cp = ti.Vector([C[p][c, 0], C[p][c, 1], C[p][c, 2]])
         for a, b, e in ti.static(ti.ndrange(2, 2, 2)):
             wgt = (f[0] if a else 1.0 - f[0]) * (f[1] if b else 1.0 - f[1]) * \
                   (f[2] if e else 1.0 - f[2])
+            val = v[p][c]
+            if ti.static(affine):
+                # x_i - x_p from the unwrapped node index base + (a, b, e) + VELOCITY_OFFSET:
+                # (base + (a, b, e) + offset) h - (x_p - origin) = ((a, b, e) - f) h
+                val += cp.dot((ti.Vector([a, b, e]) - f) * h)
             L = _wrap(base + ti.Vector([a, b, e]), n, walls)
             inside = True
             for d in ti.static(range(3)):
                 if L[d] < -PAD or L[d] > n[d] + PAD:
                     inside = False
             if inside:
-                acc[L + PAD][c] += wgt * v[p][c]
+                acc[L + PAD][c] += wgt * val
                 wsum[L + PAD][c] += wgt
 
 
 @ti.kernel
-def _p2g(x: ti.types.ndarray(), v: ti.types.ndarray(), acc: ti.types.ndarray(),
-         wsum: ti.types.ndarray(), origin: vec3, inv_h: float, walls: ops.walls_t,
-         serial: ti.template()):
+def _p2g(x: ti.types.ndarray(), v: ti.types.ndarray(), C: ti.types.ndarray(),
+         acc: ti.types.ndarray(), wsum: ti.types.ndarray(), origin: vec3, inv_h: float,
+         walls: ops.walls_t, serial: ti.template(), affine: ti.template()):
     ti.loop_config(serialize=serial)
     for p in range(x.shape[0]):
-        _scatter(x, v, acc, wsum, origin, inv_h, walls, p)
+        _scatter(x, v, C, acc, wsum, origin, inv_h, walls, p, affine)
 
 
 @ti.kernel
@@ -184,13 +228,16 @@ def _normalise(acc: ti.types.ndarray(), wsum: ti.types.ndarray(), vel: ti.types.
             known[I][c] = ti.select(hit and not on_wall, 1, 0)
 
 
-def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, deterministic=True):
+def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, deterministic=True,
+                      C=None):
     """The weighted average of particle velocities on the window's faces into ``vel``;
     ``known`` = 1 where some particle reached the face (wall-normal faces are 0 and unknown).
-    ``deterministic`` sums in particle order (bit-reproducible); else atomics (GPU)."""
+    ``deterministic`` sums in particle order (bit-reproducible); else atomics (GPU).
+    With ``C`` (APIC's affine matrices) a particle brings v_p^c + C_p[c, :] . (x_i - x_p)."""
     acc.fill(0)
     wsum.fill(0)
-    _p2g(x, v, acc, wsum, origin, inv_h, walls, bool(deterministic))
+    _p2g(x, v, v if C is None else C, acc, wsum, origin, inv_h, walls, bool(deterministic),
+         C is not None)
     _normalise(acc, wsum, vel, known, walls)
 
 

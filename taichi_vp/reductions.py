@@ -74,3 +74,24 @@ def count_nonfinite(a: ti.types.ndarray()) -> ti.i32:
             if ti.math.isnan(v[c]) or ti.math.isinf(v[c]):
                 count += 1
     return count
+
+
+CHUNK = 64   # entries per partial sum of a listed reduction
+
+
+@ti.func
+def sum_listed(part: ti.template(), part2: ti.template(), n):
+    """The sum of part[0 .. n) (scalars or vectors) in a fixed order: chunks of CHUNK in
+    parallel, then the chunk sums serially (call at kernel level, after the loop that fills
+    part; part2 holds at least ceil(n / CHUNK) entries)."""
+    nch = (n + CHUNK - 1) // CHUNK
+    for c in range(nch):
+        s = part[c * CHUNK] * 0.0
+        for k in range(c * CHUNK, ti.min(n, (c + 1) * CHUNK)):
+            s += part[k]
+        part2[c] = s
+    total = part2[0] * 0.0
+    ti.loop_config(serialize=True)
+    for c in range(nch):
+        total += part2[c]
+    return total

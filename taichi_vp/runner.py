@@ -272,12 +272,16 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
                  default_frame_dt: float):
     """The options every paper scene script takes."""
     from .levelset import PHI_RULES
+    from .particles import TRANSFERS
     from .rheology import FLUIDS
 
     p = OneLineParser(description=description)
     p.add_argument("--fluid", choices=FLUIDS, default="bingham")
-    p.add_argument("--res", type=int, default=default_res,
-                   help=f"cells along the box edge (default {default_res}, the paper's)")
+    p.add_argument("--quality", choices=tuple(QUALITY), default="paper",
+                   help="preset of resolution, CFL number and tolerance (docs/trade.md); "
+                        "--res, --cfl and --tol override it")
+    p.add_argument("--res", type=int, default=None,
+                   help=f"cells along the box edge (paper quality: {default_res}, the paper's)")
     p.add_argument("--t-end", type=float, default=default_t_end, help="end time (s)")
     p.add_argument("--frame-dt", type=float, default=default_frame_dt,
                    help="time between output frames (s)")
@@ -287,22 +291,46 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
                         "the ones it was started with)")
     p.add_argument("--arch", choices=("cpu", "gpu"), default="cpu")
     p.add_argument("--precision", choices=("f64", "f32"), default="f64")
-    p.add_argument("--cfl", type=float, default=1.0)
-    p.add_argument("--tol", type=float, default=1e-4,
-                   help="stress-solve tolerance, |grad Phi| / |B u*| (default 1e-4)")
+    p.add_argument("--cfl", type=float, default=None, help="CFL number C (paper quality: 1)")
+    p.add_argument("--tol", type=float, default=None,
+                   help="stress-solve tolerance, |grad Phi| / |B u*| (paper quality: 1e-4)")
     p.add_argument("--phi-rule", choices=PHI_RULES, default="averaged",
                    help="surface from the particles (nearest: the paper's rule)")
+    p.add_argument("--transfer", choices=TRANSFERS, default="pic",
+                   help="particle-grid transfer (default pic, the paper's)")
+    p.set_defaults(default_res=default_res)
     p.add_argument("--quiet", action="store_true", help="no progress bar or frame lines")
     return p
 
 
+# --quality presets: (resolution as a fraction of the paper's, rounded to an even count;
+# CFL number; stress-solve tolerance). Their measured cost and error: docs/trade.md.
+QUALITY = {
+    "draft": (0.48, 2.0, 1e-3),
+    "paper": (1.0, 1.0, 1e-4),
+    "fine": (1.4, 1.0, 1e-5),
+}
+
+
+def apply_quality(args) -> None:
+    """Fill --res, --cfl and --tol left unset from the --quality preset."""
+    scale, cfl, tol = QUALITY[args.quality]
+    if args.res is None:
+        args.res = max(2, 2 * round(scale * args.default_res / 2))
+    if args.cfl is None:
+        args.cfl = cfl
+    if args.tol is None:
+        args.tol = tol
+
+
 def common_overrides(args) -> dict:
     """Scene keywords from the options every scene script takes."""
-    from .stress_solve import SolverOptions
+    from .simulation import scene_solver
 
-    return dict(cfl=args.cfl, phi_rule=args.phi_rule,
-                solver=SolverOptions(tol=args.tol, max_newton=30, max_cg=300,
-                                     on_failure="ignore"))
+    if args.res is None or args.cfl is None or args.tol is None:
+        apply_quality(args)
+    return dict(cfl=args.cfl, phi_rule=args.phi_rule, transfer=args.transfer,
+                solver=scene_solver(args.tol))
 
 
 def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
@@ -315,6 +343,7 @@ def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    apply_quality(args)
     resume = args.resume
     if resume:
         try:
@@ -323,6 +352,7 @@ def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
         except (OSError, ValueError, KeyError) as err:
             sys.exit(f"error: cannot resume {resume}: {err}")
         args = parser.parse_args(stored + (["--quiet"] if args.quiet else []))
+        apply_quality(args)
         out = resume
     else:
         out = args.out or default_out.format(fluid=args.fluid)

@@ -3,8 +3,9 @@
 A :class:`Scene` says what to simulate (box, resolution, shapes, fluid, walls, gravity, times);
 a :class:`Simulation` runs it. One step of size dt:
 
-1. advection by PIC: grid -> particles, midpoint RK2 in ``substeps`` sub-steps, particles ->
-   grid as the weighted average;
+1. advection by PIC (or APIC, ``transfer="apic"``: particles also carry the velocity
+   gradient, see :mod:`taichi_vp.particles`): grid -> particles, midpoint RK2 in
+   ``substeps`` sub-steps, particles -> grid as the weighted average;
 2. the surface from the particles (phi, fast sweeping) and the fluid fractions from phi;
 3. the P2G velocity extrapolated to faces no particle reached, then the body force
    ``u* = u + g dt``;
@@ -131,7 +132,10 @@ class Scene:
         self.substeps = _count("substeps", p["substeps"], 1, 100)
         self.particles_per_axis = _count("particles_per_axis", p["particles_per_axis"], 1, 6)
         if p["transfer"] not in pt.TRANSFERS:
-            raise SceneError(f"transfer must be one of {pt.TRANSFERS}, got {p['transfer']!r}")
+            near = difflib.get_close_matches(str(p["transfer"]), pt.TRANSFERS, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise SceneError(f"transfer must be one of {pt.TRANSFERS}, got "
+                             f"{p['transfer']!r}{hint}")
         self.transfer = p["transfer"]
         if p["fraction_rule"] not in ls.FRACTION_RULES:
             raise SceneError(f"fraction_rule must be one of {ls.FRACTION_RULES}, "
@@ -143,9 +147,7 @@ class Scene:
         self.supersample = _count("supersample", p["supersample"], 1, 8)
         opts = p["solver"]
         if opts is None:
-            # CG capped at 300 per Newton step: inexact Newton directions; on the 50^3 Bingham
-            # slump this halved the CG count per step (1,400 against 2,600) at the same tol
-            opts = SolverOptions(tol=1e-4, max_newton=30, max_cg=300, on_failure="ignore")
+            opts = scene_solver()
         if not isinstance(opts, SolverOptions):
             raise SceneError("solver must be a taichi_vp.SolverOptions")
         self.solver = opts
@@ -185,6 +187,17 @@ class Scene:
         return (f"{self.name}: box {self.box.tolist()} m, {self.cells} cells of "
                 f"{self.h * 1000:g} mm, {self.fluid.describe()}, rho {self.density:g} kg/m^3, "
                 f"t_end {self.t_end:g} s")
+
+
+def scene_solver(tol: float = 1e-4, **options) -> SolverOptions:
+    """The stress-solve options of a scene unless it names its own: tol 1e-4; CG capped at
+    300 per Newton step (inexact directions: on the 50^3 Bingham slump this halved the CG
+    count per step, 1,400 against 2,600); rigid Bingham cells given curvature 0.1/mubar in
+    the Newton matrix (with the yield-stress forcing floor it halved CG again:
+    docs/performance.md); a step that does not converge goes on and is counted."""
+    kw = dict(tol=tol, max_newton=30, max_cg=300, rigid_curvature=0.1, on_failure="ignore")
+    kw.update(options)
+    return SolverOptions(**kw)
 
 
 def _positive(name, value, unit):
@@ -316,6 +329,11 @@ class Simulation:
         self.v = ti.Vector.ndarray(3, R, self.count)
         self.x.from_numpy(seeds.astype(backend.numpy_real()))
         self.v.fill(0)
+        # APIC: per particle the affine matrix, row c = c_p^c (1/s); None for PIC
+        self.C = None
+        if sc.transfer == "apic":
+            self.C = ti.Matrix.ndarray(3, 3, R, self.count)
+            self.C.fill(0)
         self.t = 0.0
         self.step_count = 0
         self.totals = RunTotals()
@@ -392,6 +410,7 @@ class Simulation:
         tot = self.totals
         return {
             "x": self.x.to_numpy(), "v": self.v.to_numpy(), "t": self.t,
+            **({} if self.C is None else {"C": self.C.to_numpy()}),
             "step_count": self.step_count, "window_lo": self.win.lo.copy(),
             "window_n": np.array(self.win.n), "sigma": self.win.solver.sigma.to_numpy(),
             "volume_initial": self.volume_initial,
@@ -410,8 +429,12 @@ class Simulation:
         if x.shape != (self.count, 3):
             raise ValueError(f"checkpoint has {len(x)} particles, this scene seeds "
                              f"{self.count}: not the same scene")
+        if self.C is not None and "C" not in st:
+            raise ValueError("checkpoint has no affine matrices C: not an APIC run")
         self.x.from_numpy(x)
         self.v.from_numpy(np.asarray(st["v"]))
+        if self.C is not None:
+            self.C.from_numpy(np.asarray(st["C"]))
         self.t = float(st["t"])
         self.step_count = int(st["step_count"])
         self.win = self._make_window(st["window_lo"], st["window_n"])
@@ -496,10 +519,11 @@ class Simulation:
         ls.extrapolate(w.solver.vel, w.tag, w.phi, self.layers, w.grid.walls_vec)
         ti.sync()
         t3 = time.perf_counter()
-        # advection: particles take the new velocity (PIC) and move through the mean of the
-        # velocity before and after the force steps (exact for a uniform acceleration)
+        # advection: particles take the new velocity (PIC; APIC: and its gradient, C) and
+        # move through the mean of the velocity before and after the force steps (exact for
+        # a uniform acceleration)
         _mean(w.u_adv, w.solver.vel, w.u_mid)
-        pt.grid_to_particles(self.x, self.v, w.solver.vel, origin, self.inv_h)
+        pt.grid_to_particles(self.x, self.v, w.solver.vel, origin, self.inv_h, self.C)
         pt.advect(self.x, w.u_mid, origin, self.inv_h, dt, sc.substeps, self.box_vec,
                   self.walls_vec, 1e-6 * self.h)
         self._choose_window()
@@ -543,7 +567,7 @@ class Simulation:
     def _particles_to_grid(self):
         w = self.win
         pt.particles_to_grid(self.x, self.v, w.acc, w.wsum, w.u_adv, w.tag, w.origin(self.h),
-                             self.inv_h, w.grid.walls_vec, self.deterministic)
+                             self.inv_h, w.grid.walls_vec, self.deterministic, self.C)
 
     def run_to(self, t: float):
         while self.t < t - 1e-12 * max(1.0, t):
@@ -593,11 +617,17 @@ class Simulation:
         """Fluid volume sum W_c h^3 (m^3) of the whole fluid (mirror images included)."""
         return float(self.fractions().sum()) * self.h ** 3 * self.scene.mirror_factor
 
+    def particle_mass(self) -> float:
+        """Mass of one particle (kg): rho times the initial fluid volume over the count (of
+        the part simulated; mirror images not counted)."""
+        return self.scene.density * self.volume_initial / self.scene.mirror_factor / self.count
+
     def kinetic_energy(self) -> float:
-        """1/2 rho sum W_f u_f^2 h^3 (J) over the velocity unknowns, whole fluid."""
-        ws, us = self.face_velocity_weights()
-        e = sum(float((wf * uf.astype(float) ** 2).sum()) for wf, uf in zip(ws, us))
-        return 0.5 * self.scene.density * e * self.h ** 3 * self.scene.mirror_factor
+        """1/2 m sum |v_p|^2 (J) over the particles, whole fluid (mirror images included).
+        (From the particles, which carry the velocity between steps; the grid's velocity is
+        rebuilt with the window.)"""
+        v = self.velocities()
+        return 0.5 * self.particle_mass() * float((v * v).sum()) * self.scene.mirror_factor
 
     def max_speed(self) -> float:
         """Largest particle speed (m/s)."""

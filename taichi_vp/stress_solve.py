@@ -34,6 +34,15 @@ from .layout import PAD, CELL_EDGES, EDGE_CELLS, CELL_OFFSET
 from .rheology import Rheology, potential, NEWTONIAN
 
 
+# CG accuracy floor of a Newton step with a yield stress (SolverOptions.forcing_min): on the
+# 50^3 Bingham slump to 0.1 s it lowered CG iterations from 7,547 to 3,912 (with
+# rigid_curvature 0.1; docs/performance.md)
+YIELD_FORCING_MIN = 0.2
+# ... at tolerances down to this; below it the floor would keep Newton linear where it is
+# superlinear (the Bingham film to 1e-8 did not converge in 60 Newton steps with it)
+YIELD_FORCING_TOL = 1e-6
+
+
 class SolverDivergedError(RuntimeError):
     """Raised by a solve with ``on_failure="raise"`` that did not converge."""
 
@@ -62,6 +71,10 @@ class SolverOptions:
     rigid_curvature: the Newton matrix uses ``max(f'/q, rigid_curvature / mubar)`` in each
     cell, so rigid Bingham cells (where f'' = f' = 0) keep some deviatoric curvature. Both
     change the Newton direction, never the solution (the gradient is exact).
+    forcing_min: the least relative accuracy asked of CG in a Newton step (inexact Newton;
+    default None: 0.2 for a fluid with a yield stress at tol >= 1e-6, where the kinks of the
+    yield surface defeat the superlinear forcing, else 0). It changes the cost, never the
+    solution.
     on_failure: ``warn``, ``raise`` or ``ignore``."""
 
     tol: float = 1e-9
@@ -70,6 +83,7 @@ class SolverOptions:
     proximal: float = 1e-10
     rigid_curvature: float = 0.0
     armijo: float = 1e-4
+    forcing_min: "float | None" = None
     on_failure: str = "warn"
 
     def __post_init__(self):
@@ -77,6 +91,10 @@ class SolverOptions:
             raise ValueError(f"tol must be in (0, 1), got {self.tol!r}")
         if self.max_newton < 1 or self.max_cg < 1:
             raise ValueError("max_newton and max_cg must be >= 1")
+        if self.forcing_min is not None and not (0 <= self.forcing_min < 1):
+            raise ValueError(f"forcing_min must be in [0, 1), got {self.forcing_min!r}")
+        if not (self.rigid_curvature >= 0 and math.isfinite(self.rigid_curvature)):
+            raise ValueError(f"rigid_curvature must be >= 0, got {self.rigid_curvature!r}")
         if not (self.proximal >= 0 and math.isfinite(self.proximal)):
             raise ValueError(f"proximal must be >= 0, got {self.proximal!r}")
         if self.on_failure not in ("warn", "raise", "ignore"):
@@ -118,6 +136,16 @@ class StressSolver:
         # cells
         # per cell: (W f'/q, W (f''-f'/q)/q^2, gamma, W f'/q floored for the Newton matrix)
         self.coef = ti.Vector.ndarray(4, R, S)
+        # the CG loop runs on the listed storage indices only: those within one index of a
+        # nonzero weight (the only ones where a Hessian product can be nonzero)
+        size = S[0] * S[1] * S[2]
+        self.mark = ti.ndarray(ti.i32, S)
+        self.act = ti.Vector.ndarray(3, ti.i32, size)
+        self.n_act = 0
+        self.part = ti.ndarray(R, size)
+        self.part_rz = ti.Vector.ndarray(2, R, size)
+        self.part2 = ti.ndarray(R, size // red.CHUNK + 1)
+        self.part2_rz = ti.Vector.ndarray(2, R, size // red.CHUNK + 1)
         self.last_info = None
         self.trace = []      # (Newton iteration, its CG count, |grad|/|B u*|, step) of a solve
 
@@ -201,6 +229,7 @@ class StressSolver:
                                         "rigid_curvature": 0.0})
         try:
             self._prepare(sdt)
+            self._list_indices()
             self._evaluate(sdt, 1.0 / self.grid.h)
             self.p.from_numpy(x.astype(self.grid.np_real))
             self.hessian_product(self.p, self.hp, sdt)
@@ -227,6 +256,7 @@ class StressSolver:
         scale = self._prepare(sdt)
         # stresses left where the fluid was are not unknowns now (the fluid moved)
         _mask_stress(self.sigma, g.w_stress)
+        self._list_indices()
         # |B u*| at round-off of |u*|/h: u* is a rigid motion to round-off
         floor = 64.0 * float(np.finfo(g.np_real).eps) * inv_h * \
             red.max_abs(self.ustar, g.rows) * math.sqrt(g.w_stress.shape[0] *
@@ -264,6 +294,10 @@ class StressSolver:
         Returns (converged, newton, cg, backtracks, |grad|, message)."""
         opt, g = self.options, self.grid
         tol = opt.tol if tol is None else tol
+        fmin = opt.forcing_min
+        if fmin is None:
+            fmin = YIELD_FORCING_MIN if (self.rheology.yield_stress > 0 and
+                                         tol >= YIELD_FORCING_TOL) else 0.0
         gnorm = self._evaluate(sdt, inv_h)
         newton = cg_total = backtracks = 0
         g_prev = None
@@ -283,9 +317,9 @@ class StressSolver:
             if quadratic:
                 eta = target
             elif g_prev is None:
-                eta = max(target, 1e-2)
+                eta = max(target, 1e-2, fmin)
             else:
-                eta = max(target, min(0.5, 0.9 * (gnorm / g_prev) ** 2))
+                eta = max(target, fmin, min(0.5, 0.9 * (gnorm / g_prev) ** 2))
             cg_its, _ = self._newton_direction(sdt, inv_h, eta * gnorm, opt.max_cg)
             cg_total += cg_its
             slope = red.dot(self.grad, self.dirn, g.rows)
@@ -329,6 +363,15 @@ class StressSolver:
                                   self.diag_b, self.bus, inv_h, 0.0, ops.MODE_STRAIN)
         return math.sqrt(red.dot(self.bus, self.bus, g.rows))
 
+    def _list_indices(self) -> None:
+        """List where the CG loop works and clear its vectors: off the list they stay 0,
+        which is what a product over the whole grid gives there."""
+        g = self.grid
+        ops.mark_near_weights(g.w_cell, g.w_stress, g.w_face, self.mark)
+        self.n_act = int(ops.list_marked(self.mark, self.act))
+        for a in (self.r, self.z, self.p, self.hp, self.dirn, self.tv, self.tv2):
+            a.fill(0)
+
     def _finish(self, info: SolveInfo, t0: float) -> SolveInfo:
         info.wall_time_s = time.perf_counter() - t0
         self.last_info = info
@@ -368,21 +411,31 @@ class StressSolver:
                                   self.diag_b, self.grad, inv_h, 0.0, ops.MODE_GRAD)
         return math.sqrt(red.dot(self.grad, self.grad, g.rows))
 
-    def hessian_product(self, x, out, sdt: float) -> None:
-        """out = (Hess Phi + proximal) x at the current sigma (cell coefficients current)."""
+    def hessian_product(self, x, out, sdt: float) -> float:
+        """out = (Hess Phi + proximal) x at the current sigma (cell coefficients current,
+        indices listed by :meth:`_list_indices`); returns x . out. Only the listed indices
+        are visited: elsewhere every weight within reach is 0, so out is 0 there (and x off
+        the list, not an unknown, has no effect)."""
         g = self.grid
         inv_h = 1.0 / g.h
-        ops.fill_stress_ghosts(x, g.walls_vec)
-        self._divergence(x, self.tv)
-        ops.scaled_divergence(self.tv, g.w_face, self.tv2, sdt)
+        act, n = self.act, self.n_act
+        periodic = any(g.walls.periodic(d) for d in range(3))
+        if periodic:   # (without a periodic axis both ghost fills leave x and coef as they are)
+            ops.fill_stress_ghosts(x, g.walls_vec)
+        ops.divergence_gather_listed(act, n, x, g.w_stress, self.tv, inv_h)
+        ops.fold_face_ghosts(self.tv, g.walls_vec)
+        ops.scaled_divergence_listed(act, n, self.tv, g.w_face, self.tv2, sdt)
         ops.fill_face_ghosts(self.tv2, g.walls_vec)
-        _cell_gamma(self.sigma, x, self.coef)
-        ops.fill_cell_ghosts(self.coef, g.walls_vec)
-        ops.strain_plus_potential(self.tv2, self.sigma, x, self.coef, g.w_stress, self.diag_b,
-                                  out, inv_h, self.options.proximal, ops.MODE_HESS)
+        _cell_gamma_listed(act, n, self.sigma, x, self.coef)
+        if periodic:
+            ops.fill_cell_ghosts(self.coef, g.walls_vec)
+        return ops.hessian_listed(act, n, self.tv2, self.sigma, x, self.coef, g.w_stress,
+                                  self.diag_b, out, inv_h, self.options.proximal, self.part,
+                                  self.part2)
 
     def _newton_direction(self, sdt, inv_h, atol, max_cg):
-        """Jacobi-PCG for Hess d = -grad, to |residual| <= atol. Returns (iterations, ok)."""
+        """Jacobi-PCG for Hess d = -grad, to |residual| <= atol, on the listed indices.
+        Returns (iterations, ok)."""
         g = self.grid
         _jacobi_inverse(self.sigma, self.coef, g.w_stress, self.diag_b, self.pinv,
                         self.options.proximal)
@@ -391,20 +444,16 @@ class StressSolver:
         rz = red.dot(self.r, self.z, g.rows)
         its = 0
         while its < max_cg:
-            self.hessian_product(self.p, self.hp, sdt)
-            pap = red.dot(self.p, self.hp, g.rows)
+            pap = self.hessian_product(self.p, self.hp, sdt)
             if not (pap > 0.0):
                 return its, its > 0
             alpha = rz / pap
-            _axpy(self.dirn, alpha, self.p)
-            _axpy(self.r, -alpha, self.hp)
-            _mul(self.r, self.pinv, self.z)
+            rr, rz_new = _cg_update(self.act, self.n_act, alpha, self.p, self.hp, self.pinv,
+                                    self.dirn, self.r, self.z, self.part_rz, self.part2_rz)
             its += 1
-            rr = red.dot(self.r, self.r, g.rows)
             if math.sqrt(rr) <= atol:
                 return its, True
-            rz_new = red.dot(self.r, self.z, g.rows)
-            _xpay(self.z, rz_new / rz, self.p)
+            _xpay_listed(self.act, self.n_act, self.z, rz_new / rz, self.p)
             rz = rz_new
         return its, False
 
@@ -472,9 +521,12 @@ def _cell_potential(sig: ti.types.ndarray(), wc: ti.types.ndarray(),
 
 
 @ti.kernel
-def _cell_gamma(sig: ti.types.ndarray(), x: ti.types.ndarray(), coef: ti.types.ndarray()):
-    """gamma_c = beta_c * sigma^T Q x at every cell with a nonzero beta."""
-    for I in ti.grouped(ti.ndrange((1, coef.shape[0] - 1), (1, coef.shape[1] - 1), (1, coef.shape[2] - 1))):
+def _cell_gamma_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray(),
+                       x: ti.types.ndarray(), coef: ti.types.ndarray()):
+    """gamma_c = beta_c * sigma^T Q x at the listed cells with a nonzero beta (0 at the
+    other listed ones)."""
+    for k in range(n):
+        I = act[k]
         b = coef[I][1]
         gm = 0.0 * b
         if b != 0.0:
@@ -576,20 +628,34 @@ def _mask_stress(sig: ti.types.ndarray(), ws: ti.types.ndarray()):
 
 
 @ti.kernel
-def _axpy(y: ti.types.ndarray(), a: float, x: ti.types.ndarray()):
-    """y += a x"""
-    for I in ti.grouped(y):
-        y[I] += a * x[I]
+def _cg_update(act: ti.types.ndarray(), n: ti.i32, alpha: float, p: ti.types.ndarray(),
+               hp: ti.types.ndarray(), pinv: ti.types.ndarray(), d: ti.types.ndarray(),
+               r: ti.types.ndarray(), z: ti.types.ndarray(), part: ti.types.ndarray(),
+               part2: ti.types.ndarray()) -> ti.types.vector(2, float):
+    """One CG update on the listed indices: d += alpha p, r -= alpha Hp, z = P^-1 r;
+    returns (r . r, r . z)."""
+    for k in range(n):
+        I = act[k]
+        d[I] += alpha * p[I]
+        rk = r[I] - alpha * hp[I]
+        zk = pinv[I] * rk
+        r[I] = rk
+        z[I] = zk
+        part[k] = ti.Vector([(rk * rk).sum(), (rk * zk).sum()])
+    return red.sum_listed(part, part2, n)
 
 
 @ti.kernel
-def _xpay(x: ti.types.ndarray(), a: float, y: ti.types.ndarray()):
-    """y = x + a y"""
-    for I in ti.grouped(y):
+def _xpay_listed(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(), a: float,
+                 y: ti.types.ndarray()):
+    """y = x + a y on the listed indices."""
+    for k in range(n):
+        I = act[k]
         y[I] = x[I] + a * y[I]
 
 
 @ti.kernel
-def _mul(a: ti.types.ndarray(), b: ti.types.ndarray(), out: ti.types.ndarray()):
-    for I in ti.grouped(out):
-        out[I] = a[I] * b[I]
+def _axpy(y: ti.types.ndarray(), a: float, x: ti.types.ndarray()):
+    """y += a x"""
+    for I in ti.grouped(y):
+        y[I] += a * x[I]

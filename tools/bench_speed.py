@@ -1,0 +1,159 @@
+"""Speed of the paper's Bingham slump against a baseline commit, and how the CG work per
+Newton step grows with the fluid.
+
+    python tools/bench_speed.py --baseline 6dfd7a6 --out docs/performance.md
+
+Part 1 runs ``scenes/slump_test.py --fluid bingham`` (50^3, to 0.8 s) from this tree and
+from a git worktree of the baseline commit, alternating, each a fresh process with a warm
+offline cache (a short run of each compiles first), and reports the ratio of the medians.
+Part 2 runs the Bingham slump at several resolutions to a short time in this process and
+fits how CG iterations per Newton step grow with the number of fluid cells (the target is an
+exponent no larger than 1/3).
+"""
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+from bench_scenes import run_scene  # noqa: E402
+
+
+def _git(*args, cwd=ROOT):
+    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def run_in(tree, res, t_end, fluid="bingham"):
+    """run_scene from another tree (its scenes/ and taichi_vp/)."""
+    import bench_scenes
+
+    saved = bench_scenes.ROOT
+    bench_scenes.ROOT = tree
+    try:
+        return run_scene("slump_test.py", fluid, res, t_end)
+    finally:
+        bench_scenes.ROOT = saved
+
+
+def part1(baseline, res, t_end, repeats):
+    tmp = tempfile.mkdtemp(prefix="bench_base_")
+    base = os.path.join(tmp, "tree")
+    _git("worktree", "add", "--detach", base, baseline)
+    try:
+        trees = {"baseline": base, "current": ROOT}
+        for tree in trees.values():        # compile (offline cache) outside the timings
+            run_in(tree, 12, 0.05)
+        rows = {k: [] for k in trees}
+        for _ in range(repeats):
+            for name, tree in trees.items():
+                s = run_in(tree, res, t_end)
+                rows[name].append(s)
+                print(f"  {name}: {s['wall_time_s']:.1f} s, {s['steps']} steps, Newton "
+                      f"{s['newton_iterations_total']}, CG {s['cg_iterations_total']}",
+                      flush=True)
+        return rows
+    finally:
+        _git("worktree", "remove", "--force", base)
+
+
+def part2(resolutions, t_end):
+    import numpy as np
+    import taichi_vp as vp
+    from taichi_vp.scenes import slump_test
+
+    vp.init("cpu", "f64")
+    out = []
+    for res in resolutions:
+        sim = vp.Simulation(slump_test.build("bingham", res, t_end, t_end))
+        newton = cg = capped = 0
+        cells = []
+        while sim.t < t_end - 1e-12:
+            st = sim.step()
+            so = sim.win.solver
+            newton += st.newton
+            cg += st.cg
+            capped += sum(1 for row in so.trace if row[1] >= so.options.max_cg)
+            cells.append(int((sim.fractions() > 0).sum()))
+        out.append(dict(res=res, steps=sim.step_count, newton=newton, cg=cg, capped=capped,
+                        fluid_cells=float(np.mean(cells)), listed=sim.win.solver.n_act,
+                        window=int(np.prod(sim.win.n))))
+        print(f"  res {res}: {out[-1]}", flush=True)
+    x = np.log([r["fluid_cells"] for r in out])
+    y = np.log([r["cg"] / max(r["newton"], 1) for r in out])
+    slope = float(np.polyfit(x, y, 1)[0]) if len(out) > 1 else float("nan")
+    return out, slope
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--baseline", default="6dfd7a6", help="commit to compare against")
+    ap.add_argument("--res", type=int, default=50)
+    ap.add_argument("--t-end", type=float, default=0.8)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--scaling-res", type=int, nargs="+", default=[20, 30, 40, 50])
+    ap.add_argument("--scaling-t", type=float, default=0.2)
+    ap.add_argument("--skip-part1", action="store_true")
+    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "performance.md"))
+    args = ap.parse_args(argv)
+    commit = _git("rev-parse", "--short", "HEAD")
+    dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+    t0 = time.time()
+    lines = [f"Made by `python tools/bench_speed.py --baseline {args.baseline}` at commit "
+             f"`{commit}`{' (with uncommitted changes)' if dirty else ''} on "
+             f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cores), CPU, f64.",
+             ""]
+    if not args.skip_part1:
+        print("part 1: Bingham slump, baseline against current", flush=True)
+        rows = part1(args.baseline, args.res, args.t_end, args.repeats)
+        med = {k: statistics.median(s["wall_time_s"] for s in v) for k, v in rows.items()}
+        lines += [f"## Bingham slump, {args.res}^3, to {args.t_end} s: current against "
+                  f"`{args.baseline}`", "",
+                  f"Alternating fresh processes, {args.repeats} of each, warm offline cache; "
+                  "wall time of the run (scene built to summary written).", "",
+                  "| code | wall time (s) | steps | Newton | Newton / step | CG | CG / Newton "
+                  "| slump (mm) | spread (mm) | largest volume drift |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for name, runs in rows.items():
+            for s in runs:
+                lines.append(
+                    f"| {name} | {s['wall_time_s']:.1f} | {s['steps']} | "
+                    f"{s['newton_iterations_total']} | "
+                    f"{s['newton_iterations_total'] / s['steps']:.1f} | "
+                    f"{s['cg_iterations_total']} | "
+                    f"{s['cg_iterations_total'] / max(1, s['newton_iterations_total']):.0f} | "
+                    f"{s['slump_mm']:.1f} | {s['spread_mm']:.1f} | "
+                    f"{100 * s['largest_volume_drift']:.2f} % |")
+        lines += ["", f"**Speed-up (ratio of median wall times): "
+                  f"{med['baseline'] / med['current']:.2f}x** "
+                  f"({med['baseline']:.1f} s against {med['current']:.1f} s).", ""]
+    print("part 2: CG per Newton step against fluid cells", flush=True)
+    scal, slope = part2(args.scaling_res, args.scaling_t)
+    lines += [f"## CG iterations per Newton step against the fluid (Bingham slump to "
+              f"{args.scaling_t} s)", "",
+              "| cells along the edge | steps | Newton | CG | CG / Newton | Newton steps at "
+              "the CG cap | mean fluid cells | listed indices (last step) | window cells |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for r in scal:
+        lines.append(f"| {r['res']} | {r['steps']} | {r['newton']} | {r['cg']} | "
+                     f"{r['cg'] / max(1, r['newton']):.0f} | {r['capped']} | "
+                     f"{r['fluid_cells']:.0f} | {r['listed']} | {r['window']} |")
+    lines += ["", f"Fitted exponent of CG / Newton against fluid cells: **{slope:.2f}** "
+              f"(target: at most 1/3 = 0.33).", "",
+              f"The tool took {time.time() - t0:.0f} s.", ""]
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        with open(args.out + ".part", "w") as f:
+            f.write(text)
+        print(f"table written to {args.out}.part (docs/performance.md quotes it)")
+
+
+if __name__ == "__main__":
+    main()
