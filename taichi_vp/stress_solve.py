@@ -372,13 +372,32 @@ class StressSolver:
         for a in (self.r, self.z, self.p, self.hp, self.dirn, self.tv, self.tv2):
             a.fill(0)
 
+    def _dissipative_fallback(self) -> str:
+        """After a solve that stopped short: the exact solution never has more kinetic
+        energy than u* (the stress only dissipates), but an unconverged iterate may. With
+        d = u* - u(sigma), the energy of u* - t d is least at t* = <u*, d>_W / <d, d>_W; if
+        t = 1 gives more energy than u*, the stress is scaled by t = clamp(t*, 0, 1), so the
+        step adds none. Says what it did."""
+        g = self.grid
+        a = _energy_term(self.ustar, self.vel, g.w_face, g.rows, 0)
+        b = _energy_term(self.ustar, self.vel, g.w_face, g.rows, 1)
+        if not (b > 2.0 * a):
+            return "kept the last iterate"
+        t = min(1.0, max(0.0, a / b)) if b > 0 else 0.0
+        _scale(self.sigma, t)
+        _scale_correction(self.ustar, self.vel, g.w_face, t)
+        ops.fill_face_ghosts(self.vel, g.walls_vec)
+        return (f"its velocity had more kinetic energy than u*, so its stress was scaled by "
+                f"{t:.3g} (the step adds no energy)")
+
     def _finish(self, info: SolveInfo, t0: float) -> SolveInfo:
+        if not info.converged:
+            info.message = f"{info.message}; {self._dissipative_fallback()}"
         info.wall_time_s = time.perf_counter() - t0
         self.last_info = info
         if not info.converged:
-            text = (f"stress solve did not converge: {info.message} (residual "
-                    f"{info.residual:.3e} after {info.newton_iterations} Newton / "
-                    f"{info.cg_iterations} CG iterations)")
+            text = (f"stress solve did not converge: {info.message} after "
+                    f"{info.newton_iterations} Newton / {info.cg_iterations} CG iterations")
             if self.options.on_failure == "raise":
                 raise SolverDivergedError(text)
             if self.options.on_failure == "warn":
@@ -652,6 +671,39 @@ def _xpay_listed(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(), a: f
     for k in range(n):
         I = act[k]
         y[I] = x[I] + a * y[I]
+
+
+@ti.kernel
+def _energy_term(ustar: ti.types.ndarray(), vel: ti.types.ndarray(), wf: ti.types.ndarray(),
+                 rows: ti.types.ndarray(), which: ti.template()) -> float:
+    """sum W_f u*_f d_f (which 0) or sum W_f d_f^2 (which 1) over the velocity unknowns,
+    d = u* - u, in a fixed order."""
+    for i, j in ti.ndrange(wf.shape[0], wf.shape[1]):
+        s = 0.0
+        for k in range(wf.shape[2]):
+            for c in ti.static(range(3)):
+                w = wf[i, j, k][c]
+                if w > 0.0:
+                    d = ustar[i, j, k][c] - vel[i, j, k][c]
+                    s += w * d * (ustar[i, j, k][c] if ti.static(which == 0) else d)
+        rows[i, j] = s
+    return red.sum_rows(rows)
+
+
+@ti.kernel
+def _scale(y: ti.types.ndarray(), t: float):
+    for I in ti.grouped(y):
+        y[I] = t * y[I]
+
+
+@ti.kernel
+def _scale_correction(ustar: ti.types.ndarray(), vel: ti.types.ndarray(),
+                      wf: ti.types.ndarray(), t: float):
+    """u = u* - t (u* - u) on the velocity unknowns."""
+    for I in ti.grouped(vel):
+        for c in ti.static(range(3)):
+            if wf[I][c] > 0.0:
+                vel[I][c] = ustar[I][c] - t * (ustar[I][c] - vel[I][c])
 
 
 @ti.kernel

@@ -7,9 +7,8 @@ Every case is stepped to its end time by :func:`step_checked`, which after every
 * the energy bound ``KE(t) <= KE(0) + W(t) + tol``, ``W(t) = M g . (x_cm(t) - x_cm(0))`` the
   work gravity has done (``M g (z_cm(0) - z_cm(t))`` for gravity along -z): the stress of
   this fluid model only dissipates, walls do no work, so the kinetic energy can never exceed
-  what gravity put in. Both sides come from the particles: ``Simulation.kinetic_energy()``
-  sums over the grid's faces (weights ``W_f``), not over the particles, so it is not used;
-  each particle has the mass ``rho V / count``, ``V`` the exact volume of the seeded shape;
+  what gravity put in. Both sides come from the particles, each of mass ``rho V / count``,
+  ``V`` the exact volume of the seeded shape;
 * that the stress solve converged (``residual <= tol``) or said why not: a non-converged step
   must carry a non-empty message other than "converged"; such steps are counted and the count
   must equal the simulation's own ``totals.failures``.
@@ -281,19 +280,18 @@ def test_unconverged_solves_say_so_and_are_counted():
         rec = step_checked(sc, energy=False)   # the energy bound: the xfail test below
     assert len(rec.not_converged) == len(rec.steps) > 0
     for k, residual, msg in rec.not_converged:
-        assert msg == "no convergence in 2 Newton iterations"
+        # what went wrong, then what was done instead
+        assert msg.startswith("no convergence in 2 Newton iterations; ")
+        assert "kept the last iterate" in msg or "stress was scaled by" in msg
         assert residual > CAPPED["tol"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "stress solve: a solve that stops short returns u(sigma) of its last Newton iterate, "
-    "which is not dissipative. n=0.2 block, SolverOptions(tol=1e-4, max_newton=2, "
-    "max_cg=300): residuals 0.6 to 34 |B u*|, KE exceeds KE0+W from step 6 (t=0.099 s, by "
-    "14 % of W) and by 147 % of W at step 10 (the fluid rises). The message says it did not "
-    "converge but not what it did instead (kept the unconverged stress); the Scene default "
-    "on_failure='ignore' makes it silent but for StepInfo and totals.failures."))
 def test_unconverged_solves_gain_no_energy():
-    """Even when the solve stops short, the step must not create kinetic energy."""
+    """Even when the solve stops short, the step must not create kinetic energy: an
+    unconverged iterate whose velocity has more energy than u* (n = 0.2, 2 Newton steps:
+    residuals 0.6 to 34 |B u*|) has its stress scaled down until it has none more
+    (StressSolver._dissipative_fallback); without that, KE exceeded KE0 + W by 14 % of W at
+    step 6 and by 147 % at step 10 (the fluid rose)."""
     sc = scene(vp.power_law(MUBAR, 0.2), solver=vp.SolverOptions(**CAPPED, on_failure="ignore"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)

@@ -199,7 +199,7 @@ def main(argv=None):
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
                            capture_output=True, text=True).stdout.strip()
     run_one(dict(BASE, scene="slump", res=12, tol=1e-3))      # warm the offline cache
-    lines = [f"# Speed against accuracy", "",
+    lines = ["# Speed against accuracy", "",
              f"Made by `python tools/trade.py{' --quick' if args.quick else ''}` at commit "
              f"`{commit}`{' (with uncommitted changes)' if dirty else ''} on "
              f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cores), CPU. "
