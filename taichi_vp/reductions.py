@@ -33,18 +33,26 @@ def dot(a: ti.types.ndarray(), b: ti.types.ndarray(), rows: ti.types.ndarray()) 
 
 
 @ti.kernel
-def dot_faces(a: ti.types.ndarray(), b: ti.types.ndarray(), wf: ti.types.ndarray(),
-              rows: ti.types.ndarray()) -> float:
-    """sum over active faces (W_f > 0) of a b / W_f."""
+def _dot_faces(a: ti.types.ndarray(), b: ti.types.ndarray(), wf: ti.types.ndarray(),
+               rows: ti.types.ndarray(), times_w: ti.template()) -> float:
     for i, j in ti.ndrange(a.shape[0], a.shape[1]):
         s = 0.0
         for k in range(a.shape[2]):
             for c in ti.static(range(3)):
                 w = wf[i, j, k][c]
                 if w > 0.0:
-                    s += a[i, j, k][c] * b[i, j, k][c] / w
+                    if ti.static(times_w):
+                        s += a[i, j, k][c] * b[i, j, k][c] * w
+                    else:
+                        s += a[i, j, k][c] * b[i, j, k][c] / w
         rows[i, j] = s
     return sum_rows(rows)
+
+
+def dot_faces(a, b, wf, rows, times_w: bool = False) -> float:
+    """sum over active faces (W_f > 0) of a b / W_f, or a b W_f with ``times_w`` (the mass
+    weighting of kinetic energy)."""
+    return _dot_faces(a, b, wf, rows, bool(times_w))
 
 
 @ti.kernel

@@ -308,7 +308,7 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
 QUALITY = {
     "draft": (0.48, 2.0, 1e-3),
     "paper": (1.0, 1.0, 1e-4),
-    "fine": (1.4, 1.0, 1e-5),
+    "fine": (1.28, 1.0, 1e-5),
 }
 
 

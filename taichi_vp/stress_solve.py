@@ -379,8 +379,9 @@ class StressSolver:
         t = 1 gives more energy than u*, the stress is scaled by t = clamp(t*, 0, 1), so the
         step adds none. Says what it did."""
         g = self.grid
-        a = _energy_term(self.ustar, self.vel, g.w_face, g.rows, 0)
-        b = _energy_term(self.ustar, self.vel, g.w_face, g.rows, 1)
+        _difference(self.ustar, self.vel, self.tv)           # d
+        a = red.dot_faces(self.ustar, self.tv, g.w_face, g.rows, times_w=True)
+        b = red.dot_faces(self.tv, self.tv, g.w_face, g.rows, times_w=True)
         if not (b > 2.0 * a):
             return "kept the last iterate"
         t = min(1.0, max(0.0, a / b)) if b > 0 else 0.0
@@ -674,20 +675,10 @@ def _xpay_listed(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(), a: f
 
 
 @ti.kernel
-def _energy_term(ustar: ti.types.ndarray(), vel: ti.types.ndarray(), wf: ti.types.ndarray(),
-                 rows: ti.types.ndarray(), which: ti.template()) -> float:
-    """sum W_f u*_f d_f (which 0) or sum W_f d_f^2 (which 1) over the velocity unknowns,
-    d = u* - u, in a fixed order."""
-    for i, j in ti.ndrange(wf.shape[0], wf.shape[1]):
-        s = 0.0
-        for k in range(wf.shape[2]):
-            for c in ti.static(range(3)):
-                w = wf[i, j, k][c]
-                if w > 0.0:
-                    d = ustar[i, j, k][c] - vel[i, j, k][c]
-                    s += w * d * (ustar[i, j, k][c] if ti.static(which == 0) else d)
-        rows[i, j] = s
-    return red.sum_rows(rows)
+def _difference(a: ti.types.ndarray(), b: ti.types.ndarray(), out: ti.types.ndarray()):
+    """out = a - b"""
+    for I in ti.grouped(out):
+        out[I] = a[I] - b[I]
 
 
 @ti.kernel

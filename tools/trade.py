@@ -198,7 +198,9 @@ def main(argv=None):
                             capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
                            capture_output=True, text=True).stdout.strip()
-    run_one(dict(BASE, scene="slump", res=12, tol=1e-3))      # warm the offline cache
+    for prec in ("f64", "f32"):                                # warm the offline cache
+        for tr in ("pic", "apic"):
+            run_one(dict(BASE, scene="slump", res=12, tol=1e-3, precision=prec, transfer=tr))
     lines = ["# Speed against accuracy", "",
              f"Made by `python tools/trade.py{' --quick' if args.quick else ''}` at commit "
              f"`{commit}`{' (with uncommitted changes)' if dirty else ''} on "

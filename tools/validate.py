@@ -1,0 +1,261 @@
+"""Validation report: the finer versions of tests/test_validation.py, with a plot per
+comparison and a table of errors, written to docs/validation.md (and docs/validation_*.png).
+
+    python tools/validate.py                  # everything (about 30 minutes on 2 cores)
+    python tools/validate.py --only plates film
+
+Comparisons: the viscous gravity current against Huppert (1982); Bingham flow between
+no-slip plates and the film on an incline (all four fluid models and Herschel-Bulkley)
+against their exact profiles; grid convergence of the paper's scenes (slump and spread of
+the Bingham slump test, final height of the Bingham sphere) with the observed order and the
+Richardson-extrapolated value.
+"""
+
+import argparse
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+DOCS = os.path.join(ROOT, "docs")
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, ax, xlabel, ylabel, title, name, legend_size=8):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=legend_size)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(os.path.join(DOCS, name), dpi=130)
+
+
+def current_section(resolutions):
+    from taichi_vp import validation as va
+
+    rows = [va.gravity_current(res=r) for r in resolutions]
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for res, r in zip(resolutions, rows):
+        ax.plot(r.times, r.radius ** 8, "o-", ms=3, label=f"{res} cells")
+    r = rows[-1]
+    sel = r.times >= r.fit_from
+    c = np.mean(r.radius[sel] ** 8 - r.slope_exact * r.times[sel])
+    ax.plot(r.times, c + r.slope_exact * r.times, "k--",
+            label="Huppert's slope (through the finest run)")
+    ax.axvline(r.fit_from, color="0.7", lw=0.8)
+    _save(fig, ax, "t (s)", "r_N^8 (m^8)", "viscous gravity current on a no-slip floor",
+          "validation_current.png")
+    lines = ["## Viscous gravity current (Huppert 1982)", "",
+             "A Newtonian cylinder (r0 = 0.1 m, h0 = 0.05 m, mu = 80 Pa s, rho = 1000 kg/m^3) "
+             "spreads on a no-slip floor (quarter by symmetry, box edge 0.25 m). Once inertia "
+             "is negligible, `d(r_N^8)/dt = 0.894^8 g V^3 / (3 nu)`; fitted over "
+             f"t >= {rows[0].fit_from} s to {rows[0].times[-1]:g} s, V the fluid volume the "
+             "solver sees (mean over the fit). r_N: the front of the lowest cell layer's "
+             "particles plus their radius.", "",
+             "| cells along the edge | h (mm) | fitted slope (m^8/s) | Huppert (m^8/s) | "
+             "ratio | largest Re | current at the end (cells thick) | steps | wall (s) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for res, r in zip(resolutions, rows):
+        h = 0.25 / res
+        thick = r.volume / (math.pi * r.radius[-1] ** 2) / h
+        lines.append(f"| {res} | {1000 * h:.1f} | {r.slope:.3e} | {r.slope_exact:.3e} | "
+                     f"{r.ratio:.3f} | {r.reynolds:.3f} | {thick:.1f} | {r.steps} | "
+                     f"{r.wall_s:.0f} |")
+    lines += ["", "![gravity current](validation_current.png)", ""]
+    return lines
+
+
+def plates_section(resolutions):
+    from taichi_vp import validation as va
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    lines = ["## Bingham flow between two no-slip plates", "",
+             "Gap 2b = 0.1 m, mu = 10 Pa s, Y = 346 Pa (tau_y = 200 Pa), rho = 1000 kg/m^3, "
+             "gravity 9.8 m/s^2 along the plates (G = 9800 Pa/m), periodic along and across "
+             "the flow, from rest to t = 1 s (steady: the last frame changes the profile by "
+             "less than 2e-4 of the plug speed). Error: largest |u - u_exact| over the gap / "
+             "exact plug speed (0.429 m/s).", "",
+             "| cells across the gap | transfer | error | plug speed (m/s) | steps | Newton | "
+             "CG | wall (s) |", "|---|---|---|---|---|---|---|---|"]
+    zz = None
+    for res in resolutions:
+        for tr in ("pic", "apic"):
+            r = va.plate_flow(res=res, transfer=tr)
+            lines.append(f"| {res} | {tr} | {100 * r.max_error:.2f} % | {r.u.max():.4f} | "
+                         f"{r.steps} | {r.newton} | {r.cg} | {r.wall_s:.0f} |")
+            ax.plot(r.u, r.z, "o" if tr == "pic" else "s", ms=3, mfc="none",
+                    label=f"{res} cells, {tr}")
+            zz = r
+    z = np.linspace(-0.05, 0.05, 201)
+    ax.plot(va.plate_exact(z, zz.extra["G"], 0.05, 10.0, zz.extra["tau_y"]), z, "k-",
+            lw=1, label="exact")
+    _save(fig, ax, "u (m/s)", "z (m)", "Bingham plate flow", "validation_plates.png", 7)
+    rest = va.plate_flow(res=16, yield_stress=600.0 * math.sqrt(3.0), t_end=0.3, frames=3)
+    lines += ["", f"Below the yield stress (tau_y = 600 Pa > G b = 490 Pa, 16 cells, to 0.3 s): "
+              f"largest |u| = {np.abs(rest.u).max():.2e} m/s, against 1.2 m/s for the "
+              "Newtonian fluid; the solve's tolerance (1e-4 of |B u*|) is what is left.", "",
+              "![plates](validation_plates.png)", ""]
+    return lines
+
+
+def film_section(resolutions):
+    from taichi_vp import validation as va
+
+    plt = _plt()
+    names = list(va.FILM_FLUIDS)
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.6))
+    lines = ["## Film on an incline through the whole pipeline", "",
+             "Depth 0.1 m, 30 degrees, rho = 1000 kg/m^3, no-slip bed, free surface, periodic "
+             "along and across the flow, particles and a moving surface, PIC, from rest to "
+             "t = 1 s. The exact profile is taken for the depth the film has in the "
+             "simulation (the seeding leaves out the top lattice row: about h/3 thinner than "
+             "0.1 m; both depths are listed). Error: largest |u - u_exact| / exact surface "
+             "speed.", "",
+             "| fluid | cells across | depth (mm) | error | surface speed (m/s) | exact (m/s) | "
+             "steps | Newton | CG | wall (s) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for ax, name in zip(axes, names):
+        for res in resolutions:
+            r = va.film_flow(name, res=res)
+            lines.append(f"| {name} | {res} | {1000 * r.extra['depth_m']:.1f} | "
+                         f"{100 * r.max_error:.2f} % | {r.u[-1]:.4f} | "
+                         f"{r.extra['u_surface_exact']:.4f} | {r.steps} | {r.newton} | "
+                         f"{r.cg} | {r.wall_s:.0f} |")
+            ax.plot(r.u, r.z, "o", ms=3, mfc="none", label=f"{res} cells")
+            z = np.linspace(0, r.extra["depth_m"], 100)
+            last = (z, r)
+        z, r = last
+        from taichi_vp.film import exact_velocity
+        ax.plot(exact_velocity(va.FILM_FLUIDS[name], z, r.extra["depth_m"], 1000.0,
+                               math.radians(30.0)), z, "k-", lw=1, label="exact")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("u (m/s)")
+        ax.legend(fontsize=6)
+    axes[0].set_ylabel("z (m)")
+    fig.tight_layout()
+    fig.savefig(os.path.join(DOCS, "validation_film.png"), dpi=130)
+    lines += ["", "![film](validation_film.png)", ""]
+    return lines
+
+
+def _order(f, ratio):
+    """Observed order and Richardson value from the three finest of f (coarse to fine),
+    refinement ratio ``ratio``; None where the differences do not shrink monotonically."""
+    f1, f2, f3 = f[-3:]
+    d1, d2 = f2 - f1, f3 - f2
+    if d1 == 0 or d2 / d1 <= 0 or abs(d2) >= abs(d1):
+        return None, None
+    p = math.log(d1 / d2) / math.log(ratio)
+    return p, f3 + d2 / (ratio ** p - 1.0)
+
+
+def convergence_section(res_slump, res_sphere):
+    import taichi_vp as vp
+    from taichi_vp.scenes import load
+
+    vp.init("cpu", "f64")
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    lines = ["## Grid convergence of the paper's scenes", "",
+             "Bingham slump test to 0.8 s and Bingham sphere to 0.4 s at the scenes' "
+             "defaults (CFL 1, tol 1e-4, PIC, averaged phi). Observed order and Richardson "
+             "extrapolation from the three finest (their ratio of cell sizes as listed); "
+             "'-' where the differences do not shrink monotonically.", "",
+             "| scene | quantity | " + " | ".join(f"{r} cells" for r in res_slump) +
+             " | observed order | extrapolated |",
+             "|---|---|" + "---|" * len(res_slump) + "---|---|"]
+    results = {}
+    for scene, resolutions, t_end in (("slump", res_slump, 0.8), ("sphere", res_sphere, 0.4)):
+        mod = load(scene)
+        vals = []
+        for res in resolutions:
+            t0 = time.perf_counter()
+            sim = vp.Simulation(mod.build("bingham", res=res, t_end=t_end, frame_dt=t_end))
+            sim.run_to(t_end)
+            m = mod.measure(sim)
+            x = sim.positions()
+            if scene == "slump":
+                vals.append((m["slump_mm"], m["spread_mm"], time.perf_counter() - t0))
+            else:
+                vals.append((1000.0 * (x[:, 2].max() + sim.radius), m.get("spread_mm", 0.0),
+                             time.perf_counter() - t0))
+            print(f"  {scene} {res}: {vals[-1]}", flush=True)
+        results[scene] = (resolutions, np.array(vals))
+    k = 0
+    for scene, (resolutions, vals) in results.items():
+        names = ("slump (mm)", "spread (mm)") if scene == "slump" else ("height (mm)",)
+        ratio = resolutions[-1] / resolutions[-2]
+        for q, name in enumerate(names):
+            f = vals[:, q]
+            p, ext = _order(f, ratio)
+            cells = " | ".join(f"{v:.1f}" for v in f)
+            pad = " | -" * (len(res_slump) - len(resolutions))
+            lines.append(f"| {scene} | {name} | {cells}{pad} | "
+                         f"{'-' if p is None else format(p, '.2f')} | "
+                         f"{'-' if ext is None else format(ext, '.1f')} |")
+            ax = axes[k]
+            k += 1
+            h = 1.0 / np.array(resolutions, dtype=float)
+            ax.plot(h, f, "o-")
+            if ext is not None:
+                ax.axhline(ext, color="k", ls="--", lw=0.8, label="Richardson")
+                ax.legend(fontsize=7)
+            ax.set_xlabel("1 / cells along the edge")
+            ax.set_title(f"{scene}: {name}", fontsize=9)
+        lines.append(f"| {scene} | wall time (s) | " +
+                     " | ".join(f"{v:.0f}" for v in vals[:, 2]) +
+                     " | -" * (len(res_slump) - len(resolutions)) + " | | |")
+    fig.tight_layout()
+    fig.savefig(os.path.join(DOCS, "validation_convergence.png"), dpi=130)
+    lines += ["", "![convergence](validation_convergence.png)", ""]
+    return lines
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parts = ("current", "plates", "film", "convergence")
+    ap.add_argument("--only", nargs="+", choices=parts, default=list(parts))
+    ap.add_argument("--out", default=os.path.join(DOCS, "validation.md"))
+    args = ap.parse_args(argv)
+    import taichi_vp as vp
+
+    vp.init("cpu", "f64")
+    t0 = time.time()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                            capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                           capture_output=True, text=True).stdout.strip()
+    body = []
+    if "current" in args.only:
+        body += current_section((25, 36, 50))
+    if "plates" in args.only:
+        body += plates_section((12, 24, 36))
+    if "film" in args.only:
+        body += film_section((12, 20))
+    if "convergence" in args.only:
+        body += convergence_section((25, 35, 50, 70), (24, 36, 50, 70))
+    head = ["# Validation", "",
+            f"Made by `python tools/validate.py` at commit `{commit}`"
+            f"{' (with uncommitted changes)' if dirty else ''} on {platform.node()} "
+            f"({platform.machine()}, {os.cpu_count()} cores), CPU, f64, in "
+            f"{time.time() - t0:.0f} s. The coarse versions are tests/test_validation.py.", ""]
+    with open(args.out, "w") as f:
+        f.write("\n".join(head + body))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
