@@ -178,3 +178,24 @@ def test_cli_runs_renders_and_resumes(tmp_path):
     assert (out / "render" / "frame_0002.png").exists()
     info = _cli("info")
     assert info.returncode == 0 and "taichi_vp" in info.stdout
+
+
+def test_quality_presets_set_resolution_cfl_and_tolerance():
+    """--quality picks res, CFL and tol together (docs/trade.md measured them); an explicit
+    option wins over the preset; sphere resolutions stay even (its quarter box)."""
+    from taichi_vp.runner import apply_quality, scene_parser
+
+    p = scene_parser("x", 50, 0.8, 0.02)
+    a = p.parse_args(["--quality", "draft"])
+    apply_quality(a)
+    assert (a.res, a.cfl, a.tol) == (24, 2.0, 1e-3)
+    a = p.parse_args([])
+    apply_quality(a)
+    assert (a.res, a.cfl, a.tol) == (50, 1.0, 1e-4)
+    a = p.parse_args(["--quality", "fine", "--res", "40", "--tol", "1e-6"])
+    apply_quality(a)
+    assert (a.res, a.cfl, a.tol) == (40, 1.0, 1e-6)
+    for q in ("draft", "paper", "fine"):
+        a = p.parse_args(["--quality", q])
+        apply_quality(a)
+        assert a.res % 2 == 0

@@ -13,9 +13,9 @@ from taichi_vp.scenes import load as load_scene
 
 def test_gravity_current_spreads_at_hupperts_rate():
     """A Newtonian cylinder on a no-slip floor, inertia negligible: d(r_N^8)/dt against
-    Huppert's 0.894^8 g V^3 / (3 nu). At 25 cells along the 0.25 m box the current ends 2.4
-    cells thick and spreads 1.4 times faster than the law (measured 1.46; 1.30 at 36 cells,
-    1.26 at 50: the thin layer's flux converges from above); a free-slip floor or a missing
+    Huppert's 0.894^8 g V^3 / (3 nu). At 25 cells along the 0.25 m box the current ends 2.2
+    cells thick and spreads 1.3 times faster than the law (measured 1.34; 1.21 at 36 cells,
+    1.15 at 50: the thin layer's flux converges from above); a free-slip floor or a missing
     viscous stress would spread it many times faster, a stuck one not at all. Tolerance:
     within [1, 1.7] of the law."""
     r = va.gravity_current(res=25)
@@ -72,9 +72,9 @@ def test_film_flow_through_the_pipeline(fluid):
 
 def test_slump_spread_converges_with_the_grid():
     """The Bingham slump's spread at 0.8 s at 16, 24 and 32 cells grows toward the finer
-    runs' value (275 mm at 50 cells, 277 mm at 64: docs/validation.md) with shrinking
-    differences (measured 24 -> 32: 3.9 mm; 32 -> 50: 2.5 mm; 50 -> 64: 1.4 mm). A solve or
-    surface that did not converge would scatter instead."""
+    runs' value (275 mm at 50 cells, 277 mm at 70, 280 mm extrapolated: docs/validation.md)
+    with shrinking differences (measured 24 -> 32: 3.9 mm; 32 -> 50: 2.5 mm; 50 -> 64: 1.4 mm).
+    A solve or surface that did not converge would scatter instead."""
     slump = load_scene("slump")
     import taichi_vp as vp
 

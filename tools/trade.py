@@ -205,9 +205,9 @@ def main(argv=None):
              f"Made by `python tools/trade.py{' --quick' if args.quick else ''}` at commit "
              f"`{commit}`{' (with uncommitted changes)' if dirty else ''} on "
              f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cores), CPU. "
-             "Wall times are of one run each on a shared machine (noise of some 10 %); "
-             "errors are measured. Pareto: no other row of the group is both faster and "
-             "more accurate.", ""]
+             "Wall times are of one run each on a shared machine: compare CG counts as "
+             "well. Errors are measured. Pareto: no other row of the group is both faster "
+             "and more accurate.", ""]
     plots = []
     if "film" in args.groups:
         rows = film_group(log)

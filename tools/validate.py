@@ -159,6 +159,8 @@ def _order(f, ratio):
     if d1 == 0 or d2 / d1 <= 0 or abs(d2) >= abs(d1):
         return None, None
     p = math.log(d1 / d2) / math.log(ratio)
+    if not (0.25 <= p <= 4.0):
+        return p, None          # the differences are not in the asymptotic range
     return p, f3 + d2 / (ratio ** p - 1.0)
 
 
@@ -173,7 +175,8 @@ def convergence_section(res_slump, res_sphere):
              "Bingham slump test to 0.8 s and Bingham sphere to 0.4 s at the scenes' "
              "defaults (CFL 1, tol 1e-4, PIC, averaged phi). Observed order and Richardson "
              "extrapolation from the three finest (their ratio of cell sizes as listed); "
-             "'-' where the differences do not shrink monotonically.", "",
+             "'-' where the differences do not shrink monotonically, no extrapolation where "
+             "the observed order is outside [0.25, 4] (not in the asymptotic range).", "",
              "| scene | quantity | " + " | ".join(f"{r} cells" for r in res_slump) +
              " | observed order | extrapolated |",
              "|---|---|" + "---|" * len(res_slump) + "---|---|"]
@@ -203,8 +206,10 @@ def convergence_section(res_slump, res_sphere):
             p, ext = _order(f, ratio)
             cells = " | ".join(f"{v:.1f}" for v in f)
             pad = " | -" * (len(res_slump) - len(resolutions))
-            lines.append(f"| {scene} | {name} | {cells}{pad} | "
-                         f"{'-' if p is None else format(p, '.2f')} | "
+            order = "-" if p is None else format(p, ".2f")
+            if p is not None and ext is None:
+                order += " (not asymptotic)"
+            lines.append(f"| {scene} | {name} | {cells}{pad} | {order} | "
                          f"{'-' if ext is None else format(ext, '.1f')} |")
             ax = axes[k]
             k += 1
