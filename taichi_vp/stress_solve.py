@@ -301,6 +301,8 @@ class StressSolver:
         gnorm = self._evaluate(sdt, inv_h)
         newton = cg_total = backtracks = 0
         g_prev = None
+        eta = 1.0
+        stalled = False        # the last step was cut to under a tenth by the line search
         message = "converged"
         converged = gnorm <= tol * scale
         while not converged:
@@ -318,6 +320,11 @@ class StressSolver:
                 eta = target
             elif g_prev is None:
                 eta = max(target, 1e-2, fmin)
+            elif stalled and fmin == 0.0:
+                # Eisenstat-Walker reads a stalled step (|g| unchanged) as "solve loosely"
+                # (eta 0.5), and the loose direction stalls again: solve it tighter instead
+                # (seen: the Bingham film to 1e-8 stuck at 2e-7 for 57 Newton steps)
+                eta = max(target, 0.1 * eta)
             else:
                 eta = max(target, fmin, min(0.5, 0.9 * (gnorm / g_prev) ** 2))
             cg_its, _ = self._newton_direction(sdt, inv_h, eta * gnorm, opt.max_cg)
@@ -329,6 +336,7 @@ class StressSolver:
                 slope = red.dot(self.grad, self.dirn, g.rows)
             step, nb = self._line_search(sdt, inv_h, slope)
             backtracks += nb
+            stalled = step < 0.1
             g_prev = gnorm
             if step > 0.0:
                 _axpy(self.sigma, step, self.dirn)
