@@ -17,6 +17,7 @@ landing on every frame time, and writes into ``out``:
   written under a temporary name and renamed, so what is there is whole.
 """
 
+import importlib.util
 import math
 import os
 import platform
@@ -38,13 +39,21 @@ PARTS = ("particles", "surface", "fields")
 
 def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         quiet: bool = False, extra_summary: "dict | None" = None, resume: bool = False,
-        stop_after_frame: "int | None" = None) -> dict:
+        stop_after_frame: "int | None" = None, surfaces: "bool | None" = None) -> dict:
     """Run ``scene`` to its end time. ``measure(sim) -> dict`` adds columns to the history
     and final values to the summary; ``on_frame(sim, frame)`` is called at every frame
     (particles and grid fields are readable from ``sim``). ``resume``: continue from
     ``out/checkpoint.npz``. ``stop_after_frame``: stop there (as an interruption would).
+    ``surfaces``: write the ``phi = 0`` surface frames (PyVista's marching cubes); default
+    where PyVista imports (a machine without it still gets every other output).
     Returns the summary."""
     t_start = time.perf_counter()
+    if surfaces is None:
+        surfaces = importlib.util.find_spec("pyvista") is not None
+        why = "" if surfaces else " (PyVista not installed)"
+    else:
+        why = "" if surfaces else " (asked)"
+    parts = PARTS if surfaces else tuple(p for p in PARTS if p != "surface")
     sim = Simulation(scene)
     frame = 0
     frames_dir = os.path.join(out, "frames") if out is not None else None
@@ -84,6 +93,7 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         "taichi": ".".join(str(v) for v in ti.__version__),
         "status": "running",
         "resumed_at_frame": frame if resume else None,
+        "surface_frames": "written" if surfaces else "skipped" + why,
     }
     if extra_summary:
         summary.update(extra_summary)
@@ -103,11 +113,11 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         r.update(measure(sim) if measure else {})
         t0 = time.perf_counter()
         if out is not None:
-            _write_frame_files(sim, frames_dir, frame)
+            _write_frame_files(sim, frames_dir, frame, surfaces)
             write_pvd(os.path.join(out, "series.pvd"),
                       [(k * scene.frame_dt if k < n_frames else scene.t_end, part,
                         f"frames/{part}_{k:04d}.vtu")
-                       for k in range(frame + 1) for part in PARTS])
+                       for k in range(frame + 1) for part in parts])
             history.add(r)
             save_checkpoint(ckpt, sim.state(), frame)
         if on_frame is not None:
@@ -163,15 +173,17 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     return summary
 
 
-def _write_frame_files(sim: Simulation, frames_dir: str, frame: int) -> None:
+def _write_frame_files(sim: Simulation, frames_dir: str, frame: int, surfaces: bool) -> None:
     sc = sim.scene
     fields = sim.cell_fields()
     origin = sim.window_origin()
     write_particles(os.path.join(frames_dir, f"particles_{frame:04d}.vtu"), sim.positions(),
                     sim.velocities())
-    write_surface(os.path.join(frames_dir, f"surface_{frame:04d}.vtu"), sim.phi(), origin,
-                  sim.h, {"speed_m_s": fields["speed_m_s"],
-                          "f_sqrtJ2_Pa_s": fields["f_sqrtJ2_Pa_s"]}, sc.symmetry, sc.box)
+    if surfaces:
+        write_surface(os.path.join(frames_dir, f"surface_{frame:04d}.vtu"), sim.phi(),
+                      origin, sim.h, {"speed_m_s": fields["speed_m_s"],
+                                      "f_sqrtJ2_Pa_s": fields["f_sqrtJ2_Pa_s"]},
+                      sc.symmetry, sc.box)
     write_cell_fields(os.path.join(frames_dir, f"fields_{frame:04d}.vtu"), origin, sim.h,
                       fields, fields["fluid_fraction"] > 0)
 
@@ -300,6 +312,8 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
                    help="particle-grid transfer (default pic, the paper's)")
     p.set_defaults(default_res=default_res)
     p.add_argument("--quiet", action="store_true", help="no progress bar or frame lines")
+    p.add_argument("--no-surfaces", action="store_true",
+                   help="skip the phi = 0 surface frames (skipped anyway without PyVista)")
     return p
 
 
@@ -324,11 +338,10 @@ def apply_quality(args) -> None:
 
 
 def common_overrides(args) -> dict:
-    """Scene keywords from the options every scene script takes."""
+    """Scene keywords from the options every scene script takes (after
+    :func:`apply_quality`, which :func:`scene_main` calls)."""
     from .simulation import scene_solver
 
-    if args.res is None or args.cfl is None or args.tol is None:
-        apply_quality(args)
     return dict(cfl=args.cfl, phi_rule=args.phi_rule, transfer=args.transfer,
                 solver=scene_solver(args.tol))
 
@@ -366,7 +379,8 @@ def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
         write_json(os.path.join(out, "run.json"),
                    {"argv": [a for a in argv if a != "--quiet"], "scene": scene.name})
     try:
-        summary = run(scene, out, measure=measure, quiet=args.quiet, resume=bool(resume))
+        summary = run(scene, out, measure=measure, quiet=args.quiet, resume=bool(resume),
+                      surfaces=False if args.no_surfaces else None)
     except KeyboardInterrupt:
         sys.exit(f"error: interrupted; the frames written so far are whole; continue with "
                  f"--resume {out}")

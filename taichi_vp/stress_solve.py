@@ -113,6 +113,7 @@ class StressSolver:
         if not (math.isfinite(density) and density > 0):
             raise ValueError(f"density must be > 0 kg/m^3, got {density!r}")
         self.grid = grid
+        self._periodic = any(grid.walls.periodic(d) for d in range(3))
         self.density = float(density)
         self.options = options or SolverOptions()
         self.set_rheology(rheology)
@@ -285,6 +286,9 @@ class StressSolver:
         newton += n1
         cg_total += c1
         backtracks += b1
+        if not converged:
+            done, gnorm = self._dissipative_fallback(sdt, inv_h, gnorm)
+            message = f"{message}; {done}"
         info = SolveInfo(converged, newton, cg_total, gnorm / scale, scale, backtracks, 0.0,
                          message)
         return self._finish(info, t0)
@@ -380,28 +384,25 @@ class StressSolver:
         for a in (self.r, self.z, self.p, self.hp, self.dirn, self.tv, self.tv2):
             a.fill(0)
 
-    def _dissipative_fallback(self) -> str:
+    def _dissipative_fallback(self, sdt, inv_h, gnorm):
         """After a solve that stopped short: the exact solution never has more kinetic
-        energy than u* (the stress only dissipates), but an unconverged iterate may. With
-        d = u* - u(sigma), the energy of u* - t d is least at t* = <u*, d>_W / <d, d>_W; if
-        t = 1 gives more energy than u*, the stress is scaled by t = clamp(t*, 0, 1), so the
-        step adds none. Says what it did."""
+        energy than u* (the stress only dissipates), but an unconverged iterate may. u(sigma)
+        is linear in sigma: with d = u* - u(sigma), the energy of u(t sigma) = u* - t d is
+        least at t* = <u*, d>_W / <d, d>_W; if t = 1 gives more energy than u*, the stress is
+        scaled by t = clamp(t*, 0, 1), so the step adds none. Returns (what it did, |grad|)."""
         g = self.grid
         _difference(self.ustar, self.vel, self.tv)           # d
         a = red.dot_faces(self.ustar, self.tv, g.w_face, g.rows, times_w=True)
         b = red.dot_faces(self.tv, self.tv, g.w_face, g.rows, times_w=True)
         if not (b > 2.0 * a):
-            return "kept the last iterate"
+            return "kept the last iterate", gnorm
         t = min(1.0, max(0.0, a / b)) if b > 0 else 0.0
         _scale(self.sigma, t)
-        _scale_correction(self.ustar, self.vel, g.w_face, t)
-        ops.fill_face_ghosts(self.vel, g.walls_vec)
+        gnorm = self._evaluate(sdt, inv_h)                   # u, coefficients, grad at t sigma
         return (f"its velocity had more kinetic energy than u*, so its stress was scaled by "
-                f"{t:.3g} (the step adds no energy)")
+                f"{t:.3g} (the step adds no energy)"), gnorm
 
     def _finish(self, info: SolveInfo, t0: float) -> SolveInfo:
-        if not info.converged:
-            info.message = f"{info.message}; {self._dissipative_fallback()}"
         info.wall_time_s = time.perf_counter() - t0
         self.last_info = info
         if not info.converged:
@@ -447,7 +448,7 @@ class StressSolver:
         g = self.grid
         inv_h = 1.0 / g.h
         act, n = self.act, self.n_act
-        periodic = any(g.walls.periodic(d) for d in range(3))
+        periodic = self._periodic
         if periodic:   # (without a periodic axis both ghost fills leave x and coef as they are)
             ops.fill_stress_ghosts(x, g.walls_vec)
         ops.divergence_gather_listed(act, n, x, g.w_stress, self.tv, inv_h)
@@ -693,16 +694,6 @@ def _difference(a: ti.types.ndarray(), b: ti.types.ndarray(), out: ti.types.ndar
 def _scale(y: ti.types.ndarray(), t: float):
     for I in ti.grouped(y):
         y[I] = t * y[I]
-
-
-@ti.kernel
-def _scale_correction(ustar: ti.types.ndarray(), vel: ti.types.ndarray(),
-                      wf: ti.types.ndarray(), t: float):
-    """u = u* - t (u* - u) on the velocity unknowns."""
-    for I in ti.grouped(vel):
-        for c in ti.static(range(3)):
-            if wf[I][c] > 0.0:
-                vel[I][c] = ustar[I][c] - t * (ustar[I][c] - vel[I][c])
 
 
 @ti.kernel

@@ -17,6 +17,7 @@ loop), each with its exact solution or published law; used by the tests (coarse)
 """
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,7 +25,7 @@ import numpy as np
 from . import rheology as rh
 from .film import exact_velocity
 from .shapes import Box, Cylinder
-from .simulation import Scene, Simulation, scene_solver
+from .simulation import Scene, Simulation
 
 GRAVITY = 9.8
 HUPPERT = 0.894 ** 8          # d(r_N^8)/dt = HUPPERT g V^3 / (3 nu)
@@ -77,7 +78,6 @@ def gravity_current(res: int = 50, t_end: float = 3.0, frames: int = 15, r0: flo
     sim = Simulation(sc)
     nu = mu / rho
     times, radius, volumes = [0.0], [current_front(sim)], [sim.volume()]
-    import time
     t0 = time.perf_counter()
     re_max = 0.0
     for k in range(1, frames + 1):
@@ -135,16 +135,15 @@ def _x_profile(sim, z_lo: float) -> tuple:
     return z, np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
 
 
-def _run_profile(sc, exact, z_lo, frames, u_scale, settle, depth_of=None):
-    """Run to the end (or until settled); the profile against ``exact(z)``, or, with
-    ``depth_of``, against ``exact(z, depth_of(sim))`` (``u_scale`` then a function of it)."""
-    import time
-
+def _run_profile(sc, exact_for, z_lo, frames, settle):
+    """Run to the end (or until the profile changes by less than ``settle`` of its scale over
+    a frame); ``exact_for(sim) -> (exact(z), u_scale, extra)`` says what to compare with (for
+    a film it depends on the depth the simulation has)."""
     sim = Simulation(sc)
     t0 = time.perf_counter()
     prev = None
     change = math.inf
-    scale = u_scale(depth_of(sim)) if depth_of is not None else u_scale
+    scale = exact_for(sim)[1]
     for k in range(1, frames + 1):
         sim.run_to(k * sc.frame_dt)
         z, u = _x_profile(sim, z_lo)
@@ -156,17 +155,9 @@ def _run_profile(sc, exact, z_lo, frames, u_scale, settle, depth_of=None):
     z, u = _x_profile(sim, z_lo)
     ok = np.isfinite(u)
     tot = sim.totals
-    extra = {}
-    if depth_of is not None:
-        d = depth_of(sim)
-        extra["depth_m"] = d
-        ex, u_scale = (lambda zz: exact(zz, d)), u_scale(d)
-    else:
-        ex = exact
-    out = ProfileResult(z[ok], u[ok], ex(z[ok]), u_scale, sim.t, tot.steps, tot.newton,
-                        tot.cg, tot.failures, time.perf_counter() - t0, change)
-    out.extra = extra
-    return out
+    exact, scale, extra = exact_for(sim)
+    return ProfileResult(z[ok], u[ok], exact(z[ok]), scale, sim.t, tot.steps, tot.newton,
+                         tot.cg, tot.failures, time.perf_counter() - t0, change, dict(extra))
 
 
 def film_depth(sim) -> float:
@@ -202,11 +193,9 @@ def plate_flow(res: int = 16, yield_stress: float = 200.0 * math.sqrt(3.0), mu: 
     G = rho * g_x
     tau_y = fluid.shear_yield_stress
     plug = (G * b - tau_y) ** 2 / (2.0 * mu * G) if G * b > tau_y else 0.0
-    res_ = _run_profile(sc, lambda z: plate_exact(z, G, b, mu, tau_y), -b, frames,
-                        plug if plug > 0 else 1.0, settle)
-    res_.extra = dict(plug_speed_exact=plug, plug_half_width=tau_y / G, G=G, b=b,
-                      tau_y=tau_y)
-    return res_
+    extra = dict(plug_speed_exact=plug, plug_half_width=tau_y / G, G=G, b=b, tau_y=tau_y)
+    return _run_profile(sc, lambda sim: (lambda z: plate_exact(z, G, b, mu, tau_y),
+                                         plug if plug > 0 else 1.0, extra), -b, frames, settle)
 
 
 FILM_FLUIDS = {
@@ -239,21 +228,19 @@ def film_flow(fluid: str = "newtonian", res: int = 12, depth: float = 0.1,
                       "z-": "no_slip"},
                gravity=(GRAVITY * math.sin(th), 0.0, -GRAVITY * math.cos(th)), t_end=t_end,
                frame_dt=t_end / frames, name=f"film_{fluid}", **scene_kw)
-    def exact(z, d):
-        return exact_velocity(fluid_rh, np.minimum(z, d), d, rho, th)
+    def exact_for(sim):
+        d = film_depth(sim)
+        top = float(exact_velocity(fluid_rh, np.array([d]), d, rho, th)[0])
+        return ((lambda z: exact_velocity(fluid_rh, np.minimum(z, d), d, rho, th)), top,
+                dict(depth_m=d, u_surface_exact=top, depth_nominal_m=depth,
+                     fluid=fluid_rh.describe()))
 
-    def top(d):
-        return float(exact(np.array([d]), d)[0])
-
-    out = _run_profile(sc, exact, 0.0, frames, top, settle, film_depth)
+    out = _run_profile(sc, exact_for, 0.0, frames, settle)
     # the layers the film fills (the top cell is part air)
-    d = out.extra["depth_m"]
-    keep = out.z < d
+    keep = out.z < out.extra["depth_m"]
     out.z, out.u, out.u_exact = out.z[keep], out.u[keep], out.u_exact[keep]
-    out.extra.update(u_surface_exact=top(d), depth_nominal_m=depth,
-                     fluid=fluid_rh.describe())
     return out
 
 
 __all__ = ["gravity_current", "plate_flow", "film_flow", "plate_exact", "current_front",
-           "FILM_FLUIDS", "HUPPERT", "scene_solver"]
+           "FILM_FLUIDS", "HUPPERT"]

@@ -199,3 +199,18 @@ def test_quality_presets_set_resolution_cfl_and_tolerance():
         a = p.parse_args(["--quality", q])
         apply_quality(a)
         assert a.res % 2 == 0
+
+
+def test_run_without_surfaces_writes_everything_else(tmp_path):
+    """surfaces=False (--no-surfaces; the default where PyVista is missing): no surface
+    frames and none in the ParaView series, every other output written, the summary says
+    why."""
+    sc = slump.build("newtonian", res=10, t_end=0.04, frame_dt=0.02)
+    summary = vp.run(sc, str(tmp_path), quiet=True, surfaces=False)
+    names = sorted(os.listdir(tmp_path / "frames"))
+    assert names == [f"{p}_{k:04d}.vtu" for p in ("fields", "particles") for k in range(3)]
+    series = output.read_pvd(str(tmp_path / "series.pvd"))
+    assert {name for _, name, _ in series} == {"particles", "fields"}
+    assert len(series) == 6
+    assert summary["surface_frames"] == "skipped (asked)"
+    assert summary["status"] == "finished"

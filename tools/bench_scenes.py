@@ -24,14 +24,16 @@ FLUIDS = ("newtonian", "bingham", "dilatant", "pseudoplastic")
 SPLITS = ("advection", "surface", "body_force", "stress_solve", "extrapolation", "output")
 
 
-def run_scene(script, fluid, res, t_end, extra=()):
+def run_scene(script, fluid, res, t_end, extra=(), root=ROOT):
+    """Run ``root``/scenes/``script`` in a fresh process (``root``: this tree or another
+    checkout, with its own taichi_vp); returns its summary."""
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, os.path.join(ROOT, "scenes", script), "--fluid", fluid,
+        cmd = [sys.executable, os.path.join(root, "scenes", script), "--fluid", fluid,
                "--res", str(res), "--t-end", str(t_end), "--out", out, "--quiet",
                "--frame-dt", str(t_end / 8), *extra]
         t0 = time.perf_counter()
         done = subprocess.run(cmd, capture_output=True, text=True,
-                              env={**os.environ, "PYTHONPATH": ROOT})
+                              env={**os.environ, "PYTHONPATH": root})
         wall = time.perf_counter() - t0
         if done.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")

@@ -31,15 +31,8 @@ def _git(*args, cwd=ROOT):
 
 
 def run_in(tree, res, t_end, fluid="bingham"):
-    """run_scene from another tree (its scenes/ and taichi_vp/)."""
-    import bench_scenes
-
-    saved = bench_scenes.ROOT
-    bench_scenes.ROOT = tree
-    try:
-        return run_scene("slump_test.py", fluid, res, t_end)
-    finally:
-        bench_scenes.ROOT = saved
+    """The slump from ``tree`` (its scenes/ and taichi_vp/), a fresh process."""
+    return run_scene("slump_test.py", fluid, res, t_end, root=tree)
 
 
 def part1(baseline, res, t_end, repeats):

@@ -15,7 +15,7 @@
 #      2. slump test, Bingham, --res-big M (2N = 100) to 0.8 s   limit 240 s
 #      3. falling sphere, Bingham, --res-big M (100) to 0.4 s    limit 150 s
 #    (frames every t_end / 8, as tools/bench_scenes.py; no surface frames where PyVista is
-#    missing, see tools/gpu_bench_scene.py).
+#    missing: the runner skips them by itself).
 # 4. Writes into the output folder ($OUT, else --out, else out/gpu_bench), flat, 8 files:
 #    gpu_bench.md (the table, tools/gpu_bench_table.py), gpu_bench.log (all of this
 #    script's output), and per run NAME.summary.json and NAME.history.csv.
@@ -118,7 +118,7 @@ env["cache"] = ("warm (" + cache + " exists)" if os.path.isdir(cache)
                 else "cold at the first run (" + cache + " absent)")
 import importlib.util
 env["surfaces"] = ("written (pyvista is installed)" if importlib.util.find_spec("pyvista")
-                   else "skipped (no pyvista; tools/gpu_bench_scene.py)")
+                   else "skipped (no pyvista: the run skips them itself)")
 import taichi as ti
 t0 = time.perf_counter()
 ti.init(arch=getattr(ti, arch), log_level=ti.WARN)

@@ -1,19 +1,13 @@
-"""Run one paper scene for the GPU benchmark (tools/gpu_bench.sh), also on a machine
-without PyVista.
+"""Run one paper scene for the GPU benchmark (tools/gpu_bench.sh) through its own ``main``,
+exactly as ``scenes/<scene>.py`` would, and add ``process_wall_s`` (this process, Python's
+and Taichi's start included, as in docs/bench_scenes.md's wall column) to its summary.
 
     python tools/gpu_bench_scene.py slump --fluid bingham --res 50 --arch gpu --out DIR --quiet
 
-The scene (``slump`` / ``sphere`` or a full name) runs through its own ``main``, exactly as
-``scenes/<scene>.py`` would, with one difference where PyVista cannot be imported (the GPU
-machines have no PyVista and its VTK wheel is too big to carry): the ``phi = 0`` surface
-frames (``frames/surface_NNNN.vtu``, made with PyVista's marching cubes) are skipped. The
-particle and cell-field frames, ``history.csv``, ``summary.json`` and the checkpoints are
-written as always. ``summary.json`` gets ``surface_frames`` (written or skipped) and
-``process_wall_s`` (this process, Python's and Taichi's start included, as in
-docs/bench_scenes.md's wall column).
+On a machine without PyVista (the GPU machines: its VTK wheel is too big to carry) the run
+skips the surface frames by itself and says so in ``summary.json`` (``surface_frames``).
 """
 
-import importlib.util
 import json
 import os
 import sys
@@ -30,13 +24,6 @@ def main(argv=None):
         sys.exit("usage: gpu_bench_scene.py SCENE [scene options]")
     scene, rest = argv[0], argv[1:]
     out = rest[rest.index("--out") + 1] if "--out" in rest else None
-    if importlib.util.find_spec("pyvista") is not None:
-        surfaces = "written"
-    else:
-        import taichi_vp.runner as runner
-
-        runner.write_surface = lambda *args, **kwargs: False
-        surfaces = "skipped (pyvista not installed)"
     from taichi_vp.scenes import load
 
     try:
@@ -46,7 +33,6 @@ def main(argv=None):
         if path and os.path.exists(path):
             with open(path) as f:
                 summary = json.load(f)
-            summary["surface_frames"] = surfaces
             summary["process_wall_s"] = time.perf_counter() - T0
             from taichi_vp.output import write_json
 

@@ -65,7 +65,6 @@ FILM = [(cells, tol) for cells in (8, 16, 32) for tol in (1e-3, 1e-4, 1e-6, 1e-8
 
 def one(spec: dict) -> dict:
     """Run one slump or sphere configuration in this process; returns its numbers."""
-    import numpy as np
     import taichi_vp as vp
     from taichi_vp.scenes import load
     from taichi_vp.simulation import scene_solver
@@ -90,12 +89,8 @@ def one(spec: dict) -> dict:
                failures=tot.failures, ke_end_J=sim.kinetic_energy(), ke_max_J=ke_max,
                volume_drift=sim.volume() / sim.volume_initial - 1.0,
                particles=sim.count)
-    if spec["scene"] == "slump":
-        out.update(a_mm=m["slump_mm"], b_mm=m["spread_mm"])
-    else:
-        x = sim.positions()
-        out.update(a_mm=1000.0 * (x[:, 2].max() + sim.radius),
-                   b_mm=1000.0 * 2.0 * (np.hypot(x[:, 0], x[:, 1]).max() + sim.radius))
+    a_mm = m["slump_mm"] if spec["scene"] == "slump" else 1000.0 * m["height_final_m"]
+    out.update(a_mm=a_mm, b_mm=m["spread_mm"])
     return out
 
 

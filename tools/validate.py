@@ -189,12 +189,8 @@ def convergence_section(res_slump, res_sphere):
             sim = vp.Simulation(mod.build("bingham", res=res, t_end=t_end, frame_dt=t_end))
             sim.run_to(t_end)
             m = mod.measure(sim)
-            x = sim.positions()
-            if scene == "slump":
-                vals.append((m["slump_mm"], m["spread_mm"], time.perf_counter() - t0))
-            else:
-                vals.append((1000.0 * (x[:, 2].max() + sim.radius), m.get("spread_mm", 0.0),
-                             time.perf_counter() - t0))
+            first = m["slump_mm"] if scene == "slump" else 1000.0 * m["height_final_m"]
+            vals.append((first, m["spread_mm"], time.perf_counter() - t0))
             print(f"  {scene} {res}: {vals[-1]}", flush=True)
         results[scene] = (resolutions, np.array(vals))
     k = 0
