@@ -117,10 +117,12 @@ def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), o
         if use:
             g = (xp - origin) / h - 0.5
             base = ti.floor(g, ti.i32)
+            # the centres within radius: g - reach < L < g + reach along each axis, that is
+            # L = base - reach + 1 .. base + reach (reach = ceil(radius / h))
             reach = ti.cast(ti.ceil(radius / h), ti.i32)
-            K = 2 * reach + 2
+            K = 2 * reach
             for o in range(K * K * K):
-                L = base + ti.Vector([o % K, (o // K) % K, o // (K * K)]) - reach
+                L = base + ti.Vector([o % K, (o // K) % K, o // (K * K)]) - reach + 1
                 rel = (L.cast(float) - g) * h          # cell centre - particle (m)
                 s2 = rel.norm_sqr() / (radius * radius)
                 L, inside = _window_cell(L, n, walls)

@@ -59,7 +59,7 @@ def fill_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
     """Fill the ghost faces of a face array (3 components) from the walls' rules
     (axis by axis, so corner ghosts compose: the loops of one kernel run in order)."""
     for d in ti.static(range(3)):
-        _fill_face_ghosts_axis(vel, walls, d)
+        _fill_face_ghosts_axis(vel, walls, d, False)
 
 
 @ti.kernel
@@ -67,11 +67,12 @@ def fold_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
     """Adjoint of :func:`fill_face_ghosts`: add what ghost faces hold into the faces they
     copy, with the same factors, and clear the ghosts (axes in reverse order)."""
     for d in ti.static((2, 1, 0)):
-        _fold_face_ghosts_axis(vel, walls, d)
+        _fold_face_ghosts_axis(vel, walls, d, False)
 
 
 @ti.func
-def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template()):
+def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
         nd = vel.shape[d] - 2 * PAD - 1
         kind_lo = walls[2 * d]
@@ -95,7 +96,8 @@ def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template()):
 
 
 @ti.func
-def _fold_face_ghosts_axis(vel: ti.template(), walls, d: ti.template()):
+def _fold_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
         nd = vel.shape[d] - 2 * PAD - 1
         kind_lo = walls[2 * d]
@@ -126,7 +128,14 @@ def _fold_face_ghosts_axis(vel: ti.template(), walls, d: ti.template()):
 @ti.kernel
 def fill_cell_ghosts(a: ti.types.ndarray(), walls: walls_t):
     """Ghost cells: periodic copies, or zero beyond a wall (no fluid outside the box)."""
+    fill_cell_ghosts_f(a, walls, False)
+
+
+@ti.func
+def fill_cell_ghosts_f(a: ti.template(), walls, serial: ti.template()):
+    """:func:`fill_cell_ghosts` as stages of a larger kernel (call at kernel level)."""
     for d in ti.static(range(3)):
+        ti.loop_config(serialize=serial)
         for p, q in ti.ndrange(a.shape[_OTHER[d][0]], a.shape[_OTHER[d][1]]):
             nd = a.shape[d] - 2 * PAD - 1
             if walls[2 * d] == PERIODIC:
@@ -140,7 +149,14 @@ def fill_cell_ghosts(a: ti.types.ndarray(), walls: walls_t):
 @ti.kernel
 def fill_stress_ghosts(sig: ti.types.ndarray(), walls: walls_t):
     """Periodic axes: an edge stress at node index n is the one at index 0."""
+    fill_stress_ghosts_f(sig, walls, False)
+
+
+@ti.func
+def fill_stress_ghosts_f(sig: ti.template(), walls, serial: ti.template()):
+    """:func:`fill_stress_ghosts` as stages of a larger kernel (call at kernel level)."""
     for d in ti.static(range(3)):
+        ti.loop_config(serialize=serial)
         for p, q in ti.ndrange(sig.shape[_OTHER[d][0]], sig.shape[_OTHER[d][1]]):
             nd = sig.shape[d] - 2 * PAD - 1
             if walls[2 * d] == PERIODIC:
@@ -254,20 +270,65 @@ def strain_plus_potential(vel: ti.types.ndarray(), sig: ti.types.ndarray(),
         out[I] = _strain_potential_at(vel, sig, x, coef, ws, diag_b, I, inv_h, eps, mode)
 
 
-@ti.kernel
-def hessian_listed(act: ti.types.ndarray(), n: ti.i32, vel: ti.types.ndarray(),
-                   sig: ti.types.ndarray(), x: ti.types.ndarray(), coef: ti.types.ndarray(),
-                   ws: ti.types.ndarray(), diag_b: ti.types.ndarray(),
-                   out: ti.types.ndarray(), inv_h: float, eps: float,
-                   part: ti.types.ndarray(), part2: ti.types.ndarray()) -> float:
-    """:func:`strain_plus_potential` in MODE_HESS at the listed indices only; returns
-    x . out summed over them (in a fixed order)."""
+@ti.func
+def hessian_stages(act: ti.template(), n, x: ti.template(), sig: ti.template(),
+                   coef: ti.template(), ws: ti.template(), wf: ti.template(),
+                   diag_b: ti.template(), tv: ti.template(), tv2: ti.template(),
+                   out: ti.template(), part: ti.template(), part2: ti.template(), walls,
+                   inv_h, sdt, eps, periodic: ti.template(), serial: ti.template()):
+    """out = (Hess Phi + eps diag(dt B M^-1 B^T)) x at the listed indices, as stages of a
+    kernel (call at kernel level); returns x . out summed over them in a fixed order.
+
+    Hess Phi x = B (dt M^-1 B^T x) + Hess F x: tv = B^T x on the faces (ghosts folded),
+    tv2 = (dt/rho) tv / W_f (ghosts filled), gamma_c = beta_c sigma^T Q x in coef[..][2],
+    then the strain of tv2 plus the potential's curvature at every listed index. Elsewhere
+    every weight within reach is 0, so out is 0 there (and x off the list, not an
+    unknown, has no effect). coef's other entries must be current (see _cell_coefficients).
+    serial: run every loop on one thread (see taichi_vp.pcg: below a few thousand indices a
+    CPU's thread-pool dispatch costs more than the work)."""
+    if ti.static(periodic):   # (without a periodic axis both ghost fills change nothing)
+        fill_stress_ghosts_f(x, walls, serial)
+    ti.loop_config(serialize=serial)
     for k in range(n):
         I = act[k]
-        r = _strain_potential_at(vel, sig, x, coef, ws, diag_b, I, inv_h, eps, MODE_HESS)
+        tv[I] = _divergence_at(x, ws, I) * inv_h
+    for d in ti.static((2, 1, 0)):
+        _fold_face_ghosts_axis(tv, walls, d, serial)
+    ti.loop_config(serialize=serial)
+    for k in range(n):
+        I = act[k]
+        tv2[I] = _scaled_at(tv, wf, I, sdt)
+    for d in ti.static(range(3)):
+        _fill_face_ghosts_axis(tv2, walls, d, serial)
+    ti.loop_config(serialize=serial)
+    for k in range(n):
+        I = act[k]
+        b = coef[I][1]
+        gm = 0.0 * b
+        if b != 0.0:
+            gm = b * cell_bilinear(sig, x, I)
+        coef[I][2] = gm
+    if ti.static(periodic):
+        fill_cell_ghosts_f(coef, walls, serial)
+    ti.loop_config(serialize=serial)
+    for k in range(n):
+        I = act[k]
+        r = _strain_potential_at(tv2, sig, x, coef, ws, diag_b, I, inv_h, eps, MODE_HESS)
         out[I] = r
         part[k] = (r * x[I]).sum()
-    return sum_listed(part, part2, n)
+    return sum_listed(part, part2, n, serial)
+
+
+@ti.kernel
+def hessian_listed(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
+                   sig: ti.types.ndarray(), coef: ti.types.ndarray(), ws: ti.types.ndarray(),
+                   wf: ti.types.ndarray(), diag_b: ti.types.ndarray(),
+                   tv: ti.types.ndarray(), tv2: ti.types.ndarray(), out: ti.types.ndarray(),
+                   part: ti.types.ndarray(), part2: ti.types.ndarray(), walls: walls_t,
+                   inv_h: float, sdt: float, eps: float, periodic: ti.template()) -> float:
+    """:func:`hessian_stages` as one kernel (for checks; the CG loop fuses it)."""
+    return hessian_stages(act, n, x, sig, coef, ws, wf, diag_b, tv, tv2, out, part, part2,
+                          walls, inv_h, sdt, eps, periodic, False)
 
 
 @ti.kernel
@@ -275,15 +336,6 @@ def divergence_gather(sig: ti.types.ndarray(), ws: ti.types.ndarray(),
                       out: ti.types.ndarray(), inv_h: float):
     """out = B^T sig on every padded face, before folding the ghosts."""
     for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
-        out[I] = _divergence_at(sig, ws, I) * inv_h
-
-
-@ti.kernel
-def divergence_gather_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray(),
-                             ws: ti.types.ndarray(), out: ti.types.ndarray(), inv_h: float):
-    """:func:`divergence_gather` at the listed indices only."""
-    for k in range(n):
-        I = act[k]
         out[I] = _divergence_at(sig, ws, I) * inv_h
 
 
@@ -320,15 +372,6 @@ def scaled_divergence(bt: ti.types.ndarray(), wf: ti.types.ndarray(),
                       out: ti.types.ndarray(), scale: float):
     """out = scale * bt / W_f on active faces, 0 elsewhere (dt M^-1 B^T x, scale = dt/rho)."""
     for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
-        out[I] = _scaled_at(bt, wf, I, scale)
-
-
-@ti.kernel
-def scaled_divergence_listed(act: ti.types.ndarray(), n: ti.i32, bt: ti.types.ndarray(),
-                             wf: ti.types.ndarray(), out: ti.types.ndarray(), scale: float):
-    """:func:`scaled_divergence` at the listed indices only."""
-    for k in range(n):
-        I = act[k]
         out[I] = _scaled_at(bt, wf, I, scale)
 
 

@@ -28,9 +28,11 @@ import numpy as np
 import taichi as ti
 
 from . import operators as ops
+from . import precond as pc
+from .pcg import PCG
 from . import reductions as red
 from .grid import MacGrid
-from .layout import PAD, CELL_EDGES, EDGE_CELLS, CELL_OFFSET
+from .layout import PAD, CELL_EDGES, CELL_OFFSET
 from .rheology import Rheology, potential, NEWTONIAN
 
 
@@ -84,6 +86,7 @@ class SolverOptions:
     rigid_curvature: float = 0.0
     armijo: float = 1e-4
     forcing_min: "float | None" = None
+    preconditioner: str = "jacobi"
     on_failure: str = "warn"
 
     def __post_init__(self):
@@ -97,6 +100,9 @@ class SolverOptions:
             raise ValueError(f"rigid_curvature must be >= 0, got {self.rigid_curvature!r}")
         if not (self.proximal >= 0 and math.isfinite(self.proximal)):
             raise ValueError(f"proximal must be >= 0, got {self.proximal!r}")
+        if self.preconditioner not in pc.PRECONDITIONERS:
+            raise ValueError(f"preconditioner must be one of {sorted(pc.PRECONDITIONERS)}, "
+                             f"got {self.preconditioner!r}")
         if self.on_failure not in ("warn", "raise", "ignore"):
             raise ValueError("on_failure must be 'warn', 'raise' or 'ignore'")
 
@@ -124,8 +130,6 @@ class StressSolver:
         self.sigma = v6()    # the stresses (Pa) at their locations; warm start for the next solve
         self.grad = v6()     # grad Phi (1/s, W-weighted)
         self.dirn = v6()     # Newton direction
-        self.r, self.z, self.p, self.hp = v6(), v6(), v6(), v6()   # CG work
-        self.pinv = v6()     # inverse Jacobi diagonal
         self.diag_b = v6()   # diag(dt B M^-1 B^T), approximate at merged ghost entries
         self.bus = v6()      # B u*
         # face space
@@ -143,10 +147,8 @@ class StressSolver:
         self.mark = ti.ndarray(ti.i32, S)
         self.act = ti.Vector.ndarray(3, ti.i32, size)
         self.n_act = 0
-        self.part = ti.ndarray(R, size)
-        self.part_rz = ti.Vector.ndarray(2, R, size)
-        self.part2 = ti.ndarray(R, size // red.CHUNK + 1)
-        self.part2_rz = ti.Vector.ndarray(2, R, size // red.CHUNK + 1)
+        self.cg = PCG(S, R)   # CG work arrays and device scalars
+        self.precond = pc.make(self.options.preconditioner, self)
         self.last_info = None
         self.trace = []      # (Newton iteration, its CG count, |grad|/|B u*|, step) of a solve
 
@@ -158,7 +160,6 @@ class StressSolver:
         self._params = (float(rh.mubar), float(rh.shear_yield_stress), float(rh.exponent),
                         float(rh.delta))
         self._model = (rh.kind, self._params)   # the potential the kernels use now
-        self._kappa = 0.0                        # rigid-cell curvature in the Newton matrix
 
     # -- data in and out -----------------------------------------------------------------
     def set_ustar(self, u, v, w) -> None:
@@ -182,8 +183,8 @@ class StressSolver:
         """div u (1/s) at cells holding fluid (W_c > 0); 0 elsewhere."""
         g = self.grid
         ops.strain_plus_potential(self.vel, self.sigma, self.sigma, self.coef, g.w_stress,
-                                  self.diag_b, self.r, 1.0 / g.h, 0.0, ops.MODE_STRAIN)
-        e = g.padded_to_stress(self.r.to_numpy())
+                                  self.diag_b, self.cg.r, 1.0 / g.h, 0.0, ops.MODE_STRAIN)
+        e = g.padded_to_stress(self.cg.r.to_numpy())
         wc = g.cell_fractions()
         tr = e["sxx_cell"] + e["syy_cell"] + e["szz_cell"]
         return np.where(wc > 0, tr / np.where(wc > 0, wc, 1.0), 0.0)
@@ -225,18 +226,13 @@ class StressSolver:
     def hessian_apply(self, dt: float, x: np.ndarray) -> np.ndarray:
         """Hess Phi x at the current stresses (no proximal term), for checks."""
         sdt = dt / self.density
-        saved = self.options
-        self.options = SolverOptions(**{**saved.__dict__, "proximal": 0.0,
-                                        "rigid_curvature": 0.0})
-        try:
-            self._prepare(sdt)
-            self._list_indices()
-            self._evaluate(sdt, 1.0 / self.grid.h)
-            self.p.from_numpy(x.astype(self.grid.np_real))
-            self.hessian_product(self.p, self.hp, sdt)
-        finally:
-            self.options = saved
-        return self.hp.to_numpy()
+        self._prepare(sdt)
+        self._list_indices()
+        self._evaluate(sdt, 1.0 / self.grid.h, kappa=0.0)
+        x_in, out = self.cg.p, self.cg.hp
+        x_in.from_numpy(x.astype(self.grid.np_real))
+        self.hessian_product(x_in, out, sdt, eps=0.0)
+        return out.to_numpy()
 
     def reset_stress(self) -> None:
         self.sigma.fill(0)
@@ -258,6 +254,7 @@ class StressSolver:
         # stresses left where the fluid was are not unknowns now (the fluid moved)
         _mask_stress(self.sigma, g.w_stress)
         self._list_indices()
+        self.precond.prepare(self, sdt)
         # |B u*| at round-off of |u*|/h: u* is a rigid motion to round-off
         floor = 64.0 * float(np.finfo(g.np_real).eps) * inv_h * \
             red.max_abs(self.ustar, g.rows) * math.sqrt(g.w_stress.shape[0] *
@@ -316,9 +313,6 @@ class StressSolver:
             if not math.isfinite(gnorm):
                 message = "residual is not finite"
                 break
-            if self._kappa != opt.rigid_curvature:
-                self._kappa = opt.rigid_curvature
-                self._update_coefficients(self.sigma)
             target = 0.5 * tol * scale / gnorm
             if quadratic:
                 eta = target
@@ -336,7 +330,8 @@ class StressSolver:
             slope = red.dot(self.grad, self.dirn, g.rows)
             if not (slope < 0.0):
                 # not a descent direction (CG broke down): use the preconditioned gradient
-                _precond_gradient(self.grad, self.pinv, self.dirn)
+                self.precond.apply(self.grad, self.dirn)
+                _scale(self.dirn, -1.0)
                 slope = red.dot(self.grad, self.dirn, g.rows)
             step, nb = self._line_search(sdt, inv_h, slope)
             backtracks += nb
@@ -381,7 +376,8 @@ class StressSolver:
         g = self.grid
         ops.mark_near_weights(g.w_cell, g.w_stress, g.w_face, self.mark)
         self.n_act = int(ops.list_marked(self.mark, self.act))
-        for a in (self.r, self.z, self.p, self.hp, self.dirn, self.tv, self.tv2):
+        self.cg.clear()
+        for a in (self.dirn, self.tv, self.tv2):
             a.fill(0)
 
     def _dissipative_fallback(self, sdt, inv_h, gnorm):
@@ -415,11 +411,12 @@ class StressSolver:
         return info
 
     # -- pieces ----------------------------------------------------------------------------
-    def _update_coefficients(self, sig) -> None:
+    def _update_coefficients(self, sig, kappa: float) -> None:
+        """The cell coefficients at sig; kappa: the rigid-cell curvature of the Newton
+        matrix (SolverOptions.rigid_curvature; 0 gives the exact Hessian)."""
         g = self.grid
         ops.fill_stress_ghosts(sig, g.walls_vec)
-        _cell_coefficients(sig, g.w_cell, self.coef, self._model[0], *self._model[1],
-                           self._kappa)
+        _cell_coefficients(sig, g.w_cell, self.coef, self._model[0], *self._model[1], kappa)
         ops.fill_cell_ghosts(self.coef, g.walls_vec)
 
     def _divergence(self, x, out) -> None:
@@ -428,10 +425,12 @@ class StressSolver:
         ops.divergence_gather(x, g.w_stress, out, 1.0 / g.h)
         ops.fold_face_ghosts(out, g.walls_vec)
 
-    def _evaluate(self, sdt: float, inv_h: float) -> float:
-        """u(sigma), the cell coefficients and grad Phi at the current sigma; returns |grad|."""
+    def _evaluate(self, sdt: float, inv_h: float, kappa: "float | None" = None) -> float:
+        """u(sigma), the cell coefficients (rigid curvature kappa, default the options')
+        and grad Phi at the current sigma; returns |grad|."""
         g = self.grid
-        self._update_coefficients(self.sigma)
+        self._update_coefficients(self.sigma, self.options.rigid_curvature
+                                  if kappa is None else kappa)
         self._divergence(self.sigma, self.bt)
         ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.vel, sdt,
                                      True)
@@ -440,51 +439,31 @@ class StressSolver:
                                   self.diag_b, self.grad, inv_h, 0.0, ops.MODE_GRAD)
         return math.sqrt(red.dot(self.grad, self.grad, g.rows))
 
-    def hessian_product(self, x, out, sdt: float) -> float:
-        """out = (Hess Phi + proximal) x at the current sigma (cell coefficients current,
-        indices listed by :meth:`_list_indices`); returns x . out. Only the listed indices
-        are visited: elsewhere every weight within reach is 0, so out is 0 there (and x off
-        the list, not an unknown, has no effect)."""
+    def hessian_args(self, sdt: float):
+        """The operator's part of a Hessian product's arguments (see ops.hessian_stages),
+        in the order the CG kernel takes them."""
         g = self.grid
-        inv_h = 1.0 / g.h
-        act, n = self.act, self.n_act
-        periodic = self._periodic
-        if periodic:   # (without a periodic axis both ghost fills leave x and coef as they are)
-            ops.fill_stress_ghosts(x, g.walls_vec)
-        ops.divergence_gather_listed(act, n, x, g.w_stress, self.tv, inv_h)
-        ops.fold_face_ghosts(self.tv, g.walls_vec)
-        ops.scaled_divergence_listed(act, n, self.tv, g.w_face, self.tv2, sdt)
-        ops.fill_face_ghosts(self.tv2, g.walls_vec)
-        _cell_gamma_listed(act, n, self.sigma, x, self.coef)
-        if periodic:
-            ops.fill_cell_ghosts(self.coef, g.walls_vec)
-        return ops.hessian_listed(act, n, self.tv2, self.sigma, x, self.coef, g.w_stress,
-                                  self.diag_b, out, inv_h, self.options.proximal, self.part,
-                                  self.part2)
+        return (self.sigma, self.coef, g.w_stress, g.w_face, self.diag_b, self.tv, self.tv2,
+                g.walls_vec, 1.0 / g.h, sdt, self.options.proximal, self._periodic)
+
+    def hessian_product(self, x, out, sdt: float, eps: "float | None" = None) -> float:
+        """out = (Hess Phi + eps diag(dt B M^-1 B^T)) x at the current sigma (cell
+        coefficients current, indices listed by :meth:`_list_indices`; eps defaults to the
+        proximal option); returns x . out. Only the listed indices are visited: elsewhere
+        every weight within reach is 0, so out is 0 there."""
+        g = self.grid
+        eps = self.options.proximal if eps is None else eps
+        return ops.hessian_listed(self.act, self.n_act, x, self.sigma, self.coef, g.w_stress,
+                                  g.w_face, self.diag_b, self.tv, self.tv2, out, self.cg.part,
+                                  self.cg.part2, g.walls_vec, 1.0 / g.h, sdt, eps,
+                                  self._periodic)
 
     def _newton_direction(self, sdt, inv_h, atol, max_cg):
-        """Jacobi-PCG for Hess d = -grad, to |residual| <= atol, on the listed indices.
-        Returns (iterations, ok)."""
-        g = self.grid
-        _jacobi_inverse(self.sigma, self.coef, g.w_stress, self.diag_b, self.pinv,
-                        self.options.proximal)
-        self.dirn.fill(0)
-        _cg_start(self.grad, self.pinv, self.r, self.z, self.p)
-        rz = red.dot(self.r, self.z, g.rows)
-        its = 0
-        while its < max_cg:
-            pap = self.hessian_product(self.p, self.hp, sdt)
-            if not (pap > 0.0):
-                return its, its > 0
-            alpha = rz / pap
-            rr, rz_new = _cg_update(self.act, self.n_act, alpha, self.p, self.hp, self.pinv,
-                                    self.dirn, self.r, self.z, self.part_rz, self.part2_rz)
-            its += 1
-            if math.sqrt(rr) <= atol:
-                return its, True
-            _xpay_listed(self.act, self.n_act, self.z, rz_new / rz, self.p)
-            rz = rz_new
-        return its, False
+        """Preconditioned CG for Hess d = -grad, to |residual| <= atol, on the listed
+        indices. Returns (iterations, ok)."""
+        self.precond.setup(self)
+        return self.cg.solve(self.act, self.n_act, self.hessian_args(sdt), self.precond,
+                             self.grad, self.dirn, atol, max_cg)
 
     def _line_search(self, sdt, inv_h, slope):
         """Backtracking on Phi(sigma + t d); the quadratic part is exact in t, the potential
@@ -549,20 +528,6 @@ def _cell_potential(sig: ti.types.ndarray(), wc: ti.types.ndarray(),
         coef[I][3] = q
 
 
-@ti.kernel
-def _cell_gamma_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray(),
-                       x: ti.types.ndarray(), coef: ti.types.ndarray()):
-    """gamma_c = beta_c * sigma^T Q x at the listed cells with a nonzero beta (0 at the
-    other listed ones)."""
-    for k in range(n):
-        I = act[k]
-        b = coef[I][1]
-        gm = 0.0 * b
-        if b != 0.0:
-            gm = b * ops.cell_bilinear(sig, x, I)
-        coef[I][2] = gm
-
-
 @ti.func
 def _j2_along(sig: ti.template(), d: ti.template(), t, I):
     a = sig[I][0] + t * d[I][0]
@@ -613,74 +578,11 @@ def _diag_b(ws: ti.types.ndarray(), wfg: ti.types.ndarray(), diag: ti.types.ndar
 
 
 @ti.kernel
-def _jacobi_inverse(sig: ti.types.ndarray(), coef: ti.types.ndarray(), ws: ti.types.ndarray(),
-                    diag_b: ti.types.ndarray(), pinv: ti.types.ndarray(), eps: float):
-    for I in ti.grouped(ti.ndrange((1, ws.shape[0] - 1), (1, ws.shape[1] - 1), (1, ws.shape[2] - 1))):
-        r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        qs = ops.q_normal(sig[I][0], sig[I][1], sig[I][2])
-        for s in ti.static(range(6)):
-            if ws[I][s] > 0.0:
-                dg = (1.0 + eps) * diag_b[I][s]
-                if ti.static(s < 3):
-                    dg += coef[I][3] / 3.0 + coef[I][1] * qs[s] * qs[s]
-                else:
-                    for o in ti.static(EDGE_CELLS[s]):
-                        J = I + ti.Vector(o)
-                        dg += 0.25 * coef[J][3] + coef[J][1] * sig[I][s] * sig[I][s] / 16.0
-                if dg > 0.0:
-                    r[s] = 1.0 / dg
-        pinv[I] = r
-
-
-@ti.kernel
-def _cg_start(grad: ti.types.ndarray(), pinv: ti.types.ndarray(), r: ti.types.ndarray(),
-              z: ti.types.ndarray(), p: ti.types.ndarray()):
-    for I in ti.grouped(grad):
-        r[I] = -grad[I]
-        z[I] = pinv[I] * r[I]
-        p[I] = z[I]
-
-
-@ti.kernel
-def _precond_gradient(grad: ti.types.ndarray(), pinv: ti.types.ndarray(),
-                      d: ti.types.ndarray()):
-    for I in ti.grouped(grad):
-        d[I] = -pinv[I] * grad[I]
-
-
-@ti.kernel
 def _mask_stress(sig: ti.types.ndarray(), ws: ti.types.ndarray()):
     """sigma = 0 where it is not an unknown (W_s = 0)."""
     for I in ti.grouped(sig):
         for s in ti.static(range(6)):
             sig[I][s] = ti.select(ws[I][s] > 0.0, sig[I][s], 0.0)
-
-
-@ti.kernel
-def _cg_update(act: ti.types.ndarray(), n: ti.i32, alpha: float, p: ti.types.ndarray(),
-               hp: ti.types.ndarray(), pinv: ti.types.ndarray(), d: ti.types.ndarray(),
-               r: ti.types.ndarray(), z: ti.types.ndarray(), part: ti.types.ndarray(),
-               part2: ti.types.ndarray()) -> ti.types.vector(2, float):
-    """One CG update on the listed indices: d += alpha p, r -= alpha Hp, z = P^-1 r;
-    returns (r . r, r . z)."""
-    for k in range(n):
-        I = act[k]
-        d[I] += alpha * p[I]
-        rk = r[I] - alpha * hp[I]
-        zk = pinv[I] * rk
-        r[I] = rk
-        z[I] = zk
-        part[k] = ti.Vector([(rk * rk).sum(), (rk * zk).sum()])
-    return red.sum_listed(part, part2, n)
-
-
-@ti.kernel
-def _xpay_listed(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(), a: float,
-                 y: ti.types.ndarray()):
-    """y = x + a y on the listed indices."""
-    for k in range(n):
-        I = act[k]
-        y[I] = x[I] + a * y[I]
 
 
 @ti.kernel

@@ -70,3 +70,35 @@ def test_hessian_matches_gradient_differences(setup, model):
     solver.sigma.from_numpy(s0)
     he = solver.hessian_apply(dt, e)
     assert abs((e * hd).sum() - (d * he).sum()) <= 1e-10 * np.abs(e * hd).sum()
+
+
+def test_hessian_check_after_a_solve_with_rigid_curvature():
+    """hessian_apply is the exact Hessian even right after a solve whose Newton matrix gave
+    rigid Bingham cells extra curvature (rigid_curvature): no coefficient of that solve is
+    left behind. A stale floor of 1/mubar in the rigid cells would be off by far more than
+    the tolerance."""
+    rng = np.random.default_rng(11)
+    grid = vp.MacGrid((5, 5, 5), 0.1, vp.Walls.make("free_slip", z_minus="no_slip"))
+    random_state(grid, rng, fill=0.5)
+    model = vp.bingham(2.0, 30.0)
+    solver = vp.StressSolver(grid, model, 1000.0,
+                             vp.SolverOptions(tol=1e-6, rigid_curvature=1.0,
+                                              on_failure="ignore"))
+    solver.set_ustar(*random_faces(grid, rng, scale=0.01))
+    dt = 0.05
+    solver.solve(dt)
+    s0 = solver.sigma.to_numpy()
+    _, q = solver.cell_invariants()
+    wc = grid.cell_fractions()
+    rigid = (wc > 0) & (q < model.shear_yield_stress * (1 - 1e-3))
+    assert rigid.sum() >= 5, "the check needs rigid cells"
+    d = random_stress(grid, rng)
+    solver.sigma.from_numpy(s0)
+    hd = solver.hessian_apply(dt, d)
+    eps = 1e-7
+    solver.sigma.from_numpy(s0 + eps * d)
+    gp = solver.gradient(dt)
+    solver.sigma.from_numpy(s0 - eps * d)
+    gm = solver.gradient(dt)
+    fd = (gp - gm) / (2 * eps)
+    assert np.abs(fd - hd).max() <= 1e-5 * np.abs(hd).max()
