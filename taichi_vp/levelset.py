@@ -42,6 +42,7 @@ back to the plain mean). For a plane surface it copies each value along the norm
 import numpy as np
 import taichi as ti
 
+from . import backend
 from .boundaries import PERIODIC
 from .layout import PAD
 from . import operators as ops
@@ -235,6 +236,34 @@ def _eikonal(a, b, c, h):
     return x
 
 
+@ti.func
+def _sweep_update(phi: ti.template(), flag: ti.template(), I, n, h, cap, walls):
+    """One Godunov update of cell I (logical) from its neighbours, if it is free."""
+    f = flag[I + PAD]
+    if f >= LIQUID_FREE:
+        liquid = f == LIQUID_FREE
+        u = ti.Vector([cap, cap, cap])
+        for d in ti.static(range(3)):
+            for s in ti.static((-1, 1)):
+                L = I + s * ti.Vector.unit(3, d, ti.i32)
+                out = L[d] < 0 or L[d] > n[d] - 1
+                if walls[2 * d] == PERIODIC or not out:
+                    w = _cell(phi, L, n, walls)
+                    if (w <= 0.0) == liquid:
+                        u[d] = ti.min(u[d], ti.abs(w))
+        x = ti.min(_eikonal(u[0], u[1], u[2], h), cap)
+        old = ti.abs(phi[I + PAD])
+        if x < old:
+            phi[I + PAD] = ti.select(liquid, -x, x)
+
+
+@ti.func
+def _oriented(o, ii, jj, kk, n):
+    """The cell at position (ii, jj, kk) of the sweep ordering o (bit d: axis d reversed)."""
+    return ti.Vector([ti.select(o & 1, n[0] - 1 - ii, ii), ti.select(o & 2, n[1] - 1 - jj, jj),
+                      ti.select(o & 4, n[2] - 1 - kk, kk)])
+
+
 @ti.kernel
 def _sweep(phi: ti.types.ndarray(), flag: ti.types.ndarray(), h: float, cap: float,
            rounds: ti.i32, walls: ops.walls_t):
@@ -246,32 +275,45 @@ def _sweep(phi: ti.types.ndarray(), flag: ti.types.ndarray(), h: float, cap: flo
         for ii in range(n[0]):
             for jj in range(n[1]):
                 for kk in range(n[2]):
-                    i = ti.select(o & 1, n[0] - 1 - ii, ii)
-                    j = ti.select(o & 2, n[1] - 1 - jj, jj)
-                    k = ti.select(o & 4, n[2] - 1 - kk, kk)
-                    I = ti.Vector([i, j, k])
-                    f = flag[I + PAD]
-                    if f >= LIQUID_FREE:
-                        liquid = f == LIQUID_FREE
-                        u = ti.Vector([cap, cap, cap])
-                        for d in ti.static(range(3)):
-                            for s in ti.static((-1, 1)):
-                                L = I + s * ti.Vector.unit(3, d, ti.i32)
-                                out = L[d] < 0 or L[d] > n[d] - 1
-                                if walls[2 * d] == PERIODIC or not out:
-                                    w = _cell(phi, L, n, walls)
-                                    if (w <= 0.0) == liquid:
-                                        u[d] = ti.min(u[d], ti.abs(w))
-                        x = ti.min(_eikonal(u[0], u[1], u[2], h), cap)
-                        old = ti.abs(phi[I + PAD])
-                        if x < old:
-                            phi[I + PAD] = ti.select(liquid, -x, x)
+                    _sweep_update(phi, flag, _oriented(o, ii, jj, kk, n), n, h, cap, walls)
 
 
-def redistance(phi, tmp, flag, h, cap, walls, rounds=1):
-    """Steps 2 and 3 on a phi holding step 1's particle distances."""
+@ti.kernel
+def _sweep_plane(phi: ti.types.ndarray(), flag: ti.types.ndarray(), h: float, cap: float,
+                 walls: ops.walls_t, o: ti.i32, plane: ti.i32):
+    """The updates of ordering o on the hyperplane ii + jj + kk = plane, in parallel."""
+    n = ops._sizes(phi)
+    for ii, jj in ti.ndrange(n[0], n[1]):
+        kk = plane - ii - jj
+        if 0 <= kk < n[2]:
+            _sweep_update(phi, flag, _oriented(o, ii, jj, kk, n), n, h, cap, walls)
+
+
+def sweep(phi, flag, h, cap, walls, rounds=1, parallel=False):
+    """Fast sweeping of |grad phi| = 1 from the frozen cells, 8 orderings per round.
+
+    ``parallel``: each ordering as a sequence of diagonal hyperplanes ii + jj + kk = const,
+    whose updates are independent (a cell reads only its 6 neighbours, and on a hyperplane
+    the upwind ones are on the plane before, the downwind ones after): the same updates in
+    the same dependency order as the serial sweep, so the same phi bit for bit, with one
+    launch per plane (for a GPU; on a CPU the one serial kernel is faster)."""
+    if not parallel:
+        _sweep(phi, flag, h, cap, rounds, walls)
+        return
+    n = [s - 2 * PAD - 1 for s in phi.shape]
+    for _ in range(rounds):
+        for o in range(8):
+            for plane in range(n[0] + n[1] + n[2] - 2):
+                _sweep_plane(phi, flag, h, cap, walls, o, plane)
+
+
+def redistance(phi, tmp, flag, h, cap, walls, rounds=1, parallel=None):
+    """Steps 2 and 3 on a phi holding step 1's particle distances. ``parallel``: the
+    hyperplane sweeps (see :func:`sweep`); default: on a GPU."""
+    if parallel is None:
+        parallel = backend.current()["device"] not in ("x64", "arm64")
     _close_and_classify(phi, tmp, flag, cap, h, walls)
-    _sweep(phi, flag, h, cap, rounds, walls)
+    sweep(phi, flag, h, cap, walls, rounds, parallel)
 
 
 # ---------------------------------------------------------------------------------------

@@ -405,14 +405,29 @@ def mark_near_weights(wc: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.typ
 
 
 @ti.kernel
-def list_marked(mark: ti.types.ndarray(), act: ti.types.ndarray()) -> ti.i32:
-    """act[0 .. count) = the marked storage indices in index order; returns count."""
-    count = 0
+def list_marked(mark: ti.types.ndarray(), act: ti.types.ndarray(),
+                rows: ti.types.ndarray()) -> ti.i32:
+    """act[0 .. count) = the marked storage indices in index order; returns count.
+
+    A parallel prefix sum: each (i, j) row counts its marks (in parallel), the counts are
+    scanned into row offsets (serially, over the rows only), and each row writes its
+    indices from its offset (in parallel); rows holds at least shape[0] * shape[1] i32."""
+    n1 = mark.shape[1]
+    for i, j in ti.ndrange(mark.shape[0], mark.shape[1]):
+        c = 0
+        for k in range(mark.shape[2]):
+            c += ti.select(mark[i, j, k] != 0, 1, 0)
+        rows[i * n1 + j] = c
+    total = 0
     ti.loop_config(serialize=True)
-    for i in range(mark.shape[0]):
-        for j in range(mark.shape[1]):
-            for k in range(mark.shape[2]):
-                if mark[i, j, k] != 0:
-                    act[count] = ti.Vector([i, j, k])
-                    count += 1
-    return count
+    for r in range(mark.shape[0] * mark.shape[1]):
+        c = rows[r]
+        rows[r] = total
+        total += c
+    for i, j in ti.ndrange(mark.shape[0], mark.shape[1]):
+        at = rows[i * n1 + j]
+        for k in range(mark.shape[2]):
+            if mark[i, j, k] != 0:
+                act[at] = ti.Vector([i, j, k])
+                at += 1
+    return total

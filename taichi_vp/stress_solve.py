@@ -146,6 +146,7 @@ class StressSolver:
         size = S[0] * S[1] * S[2]
         self.mark = ti.ndarray(ti.i32, S)
         self.act = ti.Vector.ndarray(3, ti.i32, size)
+        self.row_offsets = ti.ndarray(ti.i32, S[0] * S[1])   # list_marked's scan
         self.n_act = 0
         self.cg = PCG(S, R)   # CG work arrays and device scalars
         self.precond = pc.make(self.options.preconditioner, self)
@@ -375,7 +376,7 @@ class StressSolver:
         which is what a product over the whole grid gives there."""
         g = self.grid
         ops.mark_near_weights(g.w_cell, g.w_stress, g.w_face, self.mark)
-        self.n_act = int(ops.list_marked(self.mark, self.act))
+        self.n_act = int(ops.list_marked(self.mark, self.act, self.row_offsets))
         self.cg.clear()
         for a in (self.dirn, self.tv, self.tv2):
             a.fill(0)

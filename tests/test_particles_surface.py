@@ -193,3 +193,24 @@ def test_supersampled_fractions_of_a_tilted_plane():
         # interior columns (the edge ones interpolate phi beyond the box)
         errs[name] = np.max(np.abs(W[1:-1, 0, :].sum(axis=1) * h - exact[1:-1]))
     assert errs["supersample"] < 0.5 * errs["paper"]
+
+
+@pytest.mark.parametrize("walls", [None, vp.Walls.make("free_slip", y="periodic")])
+def test_hyperplane_sweeps_equal_the_serial_sweeps(rng, walls):
+    """The GPU's fast sweeping (each ordering as diagonal hyperplanes updated in parallel)
+    gives the serial Gauss-Seidel sweeps' phi bit for bit: on a hyperplane the upwind
+    neighbours are already updated and the downwind ones are not, as in the serial order
+    (across a periodic side too)."""
+    n, h = (7, 6, 5), 0.1
+    out = []
+    for parallel in (False, True):
+        grid, a = _window(n, h, walls)
+        pts = rng.uniform(0.05, 0.45, (40, 3)) if not out else pts
+        cap = 8 * h
+        ls.phi_from_particles(_to_ti(pts), a["phi"], ORIGIN, h, 0.25 * h, cap,
+                              grid.walls_vec)
+        ls.redistance(a["phi"], a["tmp"], a["flag"], h, cap, grid.walls_vec,
+                      parallel=parallel)
+        out.append(a["phi"].to_numpy())
+    assert np.isfinite(out[0]).all() and (out[0] < 0).any() and (out[0] > 0).any()
+    assert np.array_equal(out[0], out[1])

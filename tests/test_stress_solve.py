@@ -151,3 +151,66 @@ def test_bad_inputs_are_clear_errors(collapse):
         vp.Walls.make("free_slip", x_minus="periodic")
     with pytest.raises(ValueError, match="unknown wall side"):
         vp.Walls.make("free_slip", bottom="no_slip")
+
+
+def test_index_list_is_the_marked_indices_in_order(rng):
+    """The parallel prefix sum lists exactly the marked indices, in index order."""
+    from taichi_vp import operators as ops
+    import taichi as ti
+    mark_np = (rng.uniform(size=(6, 5, 7)) < 0.3).astype(np.int32)
+    mark = ti.ndarray(ti.i32, mark_np.shape)
+    mark.from_numpy(mark_np)
+    act = ti.Vector.ndarray(3, ti.i32, mark_np.size)
+    rows = ti.ndarray(ti.i32, 6 * 5)
+    n = ops.list_marked(mark, act, rows)
+    want = np.argwhere(mark_np != 0)
+    assert n == len(want)
+    assert np.array_equal(act.to_numpy()[:n], want)
+
+
+def _column(precond):
+    grid = vp.MacGrid((6, 6, 16), 0.05)
+    layer(grid, 0.73)
+    solver = vp.StressSolver(grid, MODELS["newtonian"], RHO,
+                             vp.SolverOptions(tol=1e-8, preconditioner=precond))
+    return grid, solver
+
+
+def test_multigrid_preconditioner_is_symmetric_positive_definite(rng):
+    """CG needs an SPD preconditioner: y . P x = x . P y and x . P x > 0."""
+    from helpers import random_stress
+    grid, solver = _column("multigrid")
+    dt = 0.01
+    solver.set_ustar(0.0, 0.0, -G * dt)
+    solver.solve(dt)             # prepares the hierarchy and the Jacobi part
+    pre = solver.precond
+    pre.setup(solver)
+    x, y = random_stress(grid, rng), random_stress(grid, rng)
+
+    def apply(v):
+        solver.cg.r.from_numpy(v)
+        pre.apply(solver.cg.r, solver.cg.z)
+        return solver.cg.z.to_numpy()
+
+    px, py = apply(x), apply(y)
+    assert abs((y * px).sum() - (x * py).sum()) <= 1e-12 * np.abs(y * px).sum()
+    assert (x * px).sum() > 0 and (y * py).sum() > 0
+
+
+def test_multigrid_solves_the_pressure_with_fewer_iterations():
+    """A column at rest is a pure pressure problem (the fraction-weighted Laplacian that
+    makes Jacobi CG grow like 1/h): with the multigrid block it takes a fraction of Jacobi's
+    CG iterations, and both give the hydrostatic pressure."""
+    counts = {}
+    for precond in ("jacobi", "multigrid"):
+        grid, solver = _column(precond)
+        dt = 0.01
+        solver.set_ustar(0.0, 0.0, -G * dt)
+        info = solver.solve(dt, warm_start=False)
+        assert info.converged, info
+        z = grid.cell_centres()[..., 2]
+        full = grid.cell_fractions() == 1.0
+        p = solver.pressure()
+        assert np.abs(p[full] - RHO * G * (0.73 - z[full])).max() < 1e-5 * RHO * G * 0.73
+        counts[precond] = info.cg_iterations
+    assert counts["multigrid"] <= 0.5 * counts["jacobi"], counts

@@ -6,9 +6,10 @@ Newton step grows with the fluid.
 Part 1 runs ``scenes/slump_test.py --fluid bingham`` (50^3, to 0.8 s) from this tree and
 from a git worktree of the baseline commit, alternating, each a fresh process with a warm
 offline cache (a short run of each compiles first), and reports the ratio of the medians.
-Part 2 runs the Bingham slump at several resolutions to a short time in this process and
-fits how CG iterations per Newton step grow with the number of fluid cells (the target is an
-exponent no larger than 1/3).
+Part 2 runs the Bingham slump (and, with ``--sphere``, the Newtonian falling sphere) at
+several resolutions to a short time in this process, with each preconditioner asked for
+(``--precond jacobi multigrid``), and fits how CG iterations per Newton step grow with the
+number of fluid cells.
 """
 
 import argparse
@@ -56,15 +57,20 @@ def part1(baseline, res, t_end, repeats):
         _git("worktree", "remove", "--force", base)
 
 
-def part2(resolutions, t_end):
+def part2(resolutions, t_end, scene="slump", precond="jacobi"):
     import numpy as np
     import taichi_vp as vp
-    from taichi_vp.scenes import slump_test
+    from taichi_vp.scenes import slump_test, falling_sphere
+    from taichi_vp.simulation import scene_solver
 
     vp.init("cpu", "f64")
     out = []
+    module, fluid = (slump_test, "bingham") if scene == "slump" else (falling_sphere,
+                                                                       "newtonian")
     for res in resolutions:
-        sim = vp.Simulation(slump_test.build("bingham", res, t_end, t_end))
+        t0 = time.perf_counter()
+        sim = vp.Simulation(module.build(fluid, res, t_end, t_end,
+                                         solver=scene_solver(preconditioner=precond)))
         newton = cg = capped = 0
         cells = []
         while sim.t < t_end - 1e-12:
@@ -76,7 +82,8 @@ def part2(resolutions, t_end):
             cells.append(int((sim.fractions() > 0).sum()))
         out.append(dict(res=res, steps=sim.step_count, newton=newton, cg=cg, capped=capped,
                         fluid_cells=float(np.mean(cells)), listed=sim.win.solver.n_act,
-                        window=int(np.prod(sim.win.n))))
+                        window=int(np.prod(sim.win.n)), wall=time.perf_counter() - t0,
+                        solve=sim.totals.time["stress_solve"]))
         print(f"  res {res}: {out[-1]}", flush=True)
     x = np.log([r["fluid_cells"] for r in out])
     y = np.log([r["cg"] / max(r["newton"], 1) for r in out])
@@ -93,6 +100,9 @@ def main(argv=None):
     ap.add_argument("--scaling-res", type=int, nargs="+", default=[20, 30, 40, 50])
     ap.add_argument("--scaling-t", type=float, default=0.2)
     ap.add_argument("--skip-part1", action="store_true")
+    ap.add_argument("--precond", nargs="+", default=["jacobi"])
+    ap.add_argument("--sphere", action="store_true", help="also the Newtonian sphere")
+    ap.add_argument("--sphere-t", type=float, default=0.3)
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "performance.md"))
     args = ap.parse_args(argv)
     commit = _git("rev-parse", "--short", "HEAD")
@@ -127,19 +137,26 @@ def main(argv=None):
                   f"{med['baseline'] / med['current']:.2f}x** "
                   f"({med['baseline']:.1f} s against {med['current']:.1f} s).", ""]
     print("part 2: CG per Newton step against fluid cells", flush=True)
-    scal, slope = part2(args.scaling_res, args.scaling_t)
-    lines += [f"## CG iterations per Newton step against the fluid (Bingham slump to "
-              f"{args.scaling_t} s)", "",
-              "| cells along the edge | steps | Newton | CG | CG / Newton | Newton steps at "
-              "the CG cap | mean fluid cells | listed indices (last step) | window cells |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for r in scal:
-        lines.append(f"| {r['res']} | {r['steps']} | {r['newton']} | {r['cg']} | "
-                     f"{r['cg'] / max(1, r['newton']):.0f} | {r['capped']} | "
-                     f"{r['fluid_cells']:.0f} | {r['listed']} | {r['window']} |")
-    lines += ["", f"Fitted exponent of CG / Newton against fluid cells: **{slope:.2f}** "
-              f"(target: at most 1/3 = 0.33).", "",
-              f"The tool took {time.time() - t0:.0f} s.", ""]
+    cases = [("slump", "Bingham slump", args.scaling_t)]
+    if args.sphere:
+        cases.append(("sphere", "Newtonian sphere", args.sphere_t))
+    for scene, label, t_s in cases:
+        for pre in args.precond:
+            scal, slope = part2(args.scaling_res, t_s, scene, pre)
+            lines += [f"## CG iterations per Newton step against the fluid ({label} to "
+                      f"{t_s} s, {pre})", "",
+                      "| cells along the edge | steps | Newton | CG | CG / Newton | Newton "
+                      "steps at the CG cap | mean fluid cells | listed indices (last step) | "
+                      "window cells | wall time (s) | stress solve (s) |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|"]
+            for r in scal:
+                lines.append(f"| {r['res']} | {r['steps']} | {r['newton']} | {r['cg']} | "
+                             f"{r['cg'] / max(1, r['newton']):.0f} | {r['capped']} | "
+                             f"{r['fluid_cells']:.0f} | {r['listed']} | {r['window']} | "
+                             f"{r['wall']:.1f} | {r['solve']:.1f} |")
+            lines += ["", f"Fitted exponent of CG / Newton against fluid cells: "
+                      f"**{slope:.2f}**.", ""]
+    lines += [f"The tool took {time.time() - t0:.0f} s.", ""]
     text = "\n".join(lines)
     print(text)
     if args.out:

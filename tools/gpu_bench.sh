@@ -2,7 +2,7 @@
 # The GPU benchmark of the paper scenes, in one call of under 10 minutes (docs/gpu.md).
 #
 #   bash tools/gpu_bench.sh                  # on the GPU machine: carry [".whl"], timeout 600 s
-#   bash tools/gpu_bench.sh --arch cpu --res 10 --res-big 10 --t-end 0.05   # a dry run here
+#   bash tools/gpu_bench.sh --arch cpu --res 10 --res-big 10 --res-huge 12 --t-end 0.05   # a dry run here
 #
 # 1. Installs the wheels in .whl/ (taichi 1.7.4 cp312, dill, meshio) with pip --no-index into
 #    a --target folder, unless taichi, meshio and dill already import (--install forces it);
@@ -11,17 +11,20 @@
 # 3. Runs, each in a fresh process under its own time limit (SIGINT at the limit, so the run
 #    still writes its summary.json, "failed" with how far it got), capped by what is left of
 #    the whole --budget:
-#      1. slump test, Bingham, --res N (50) to 0.8 s        limit 150 s
-#      2. slump test, Bingham, --res-big M (2N = 100) to 0.8 s   limit 240 s
-#      3. falling sphere, Bingham, --res-big M (100) to 0.4 s    limit 150 s
+#      1. slump test, Bingham, --res N (50) to 0.8 s        limit 110 s
+#      2. slump test, Bingham, --res-big M (2N = 100) to 0.8 s   limit 170 s
+#      3. falling sphere, Bingham, --res-big M (100) to 0.4 s    limit 110 s
+#      4. slump test, Bingham, --res-huge K (128) to 0.8 s       limit 170 s
 #    (frames every t_end / 8, as tools/bench_scenes.py; no surface frames where PyVista is
 #    missing: the runner skips them by itself).
-# 4. Writes into the output folder ($OUT, else --out, else out/gpu_bench), flat, 8 files:
-#    gpu_bench.md (the table, tools/gpu_bench_table.py), gpu_bench.log (all of this
-#    script's output), and per run NAME.summary.json and NAME.history.csv.
+# 4. Writes into the output folder ($OUT, else --out, else out/gpu_bench), flat, 7 files
+#    (the device tool brings back 8 at most): gpu_bench.md (the table,
+#    tools/gpu_bench_table.py), gpu_bench.log (all of this script's output), per run
+#    NAME.summary.json, and histories.tar with every run's NAME.history.csv.
 #
-# Options: --arch gpu|cpu (gpu), --res N (50), --res-big M (2N), --t-end T (the paper's:
-# 0.8 s slump, 0.4 s sphere), --limits "L1 L2 L3" (s; "150 240 150"), --budget S (580: the
+# Options: --arch gpu|cpu (gpu), --res N (50), --res-big M (2N), --res-huge K (128),
+# --t-end T (the paper's: 0.8 s slump, 0.4 s sphere), --limits "L1 L2 L3 L4" (s;
+# "110 170 110 170"), --budget S (580: the
 # whole script, install and table included), --out DIR, --install. PYTHON: the interpreter
 # (python3).
 
@@ -31,8 +34,9 @@ PY="${PYTHON:-python3}"
 ARCH=gpu
 RES=50
 RES_BIG=""
+RES_HUGE=128
 T_END=""
-LIMITS="150 240 150"
+LIMITS="110 170 110 170"
 BUDGET=580
 OUTDIR="${OUT:-}"
 FORCE_INSTALL=0
@@ -42,12 +46,13 @@ while [ $# -gt 0 ]; do
         --arch) ARCH="$2"; shift 2 ;;
         --res) RES="$2"; shift 2 ;;
         --res-big) RES_BIG="$2"; shift 2 ;;
+        --res-huge) RES_HUGE="$2"; shift 2 ;;
         --t-end) T_END="$2"; shift 2 ;;
         --limits) LIMITS="$2"; shift 2 ;;
         --budget) BUDGET="$2"; shift 2 ;;
         --out) OUTDIR="$2"; shift 2 ;;
         --install) FORCE_INSTALL=1; shift ;;
-        -h|--help) sed -n '2,28p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,30p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "error: unknown option $1 (see --help)" >&2; exit 2 ;;
     esac
 done
@@ -58,7 +63,8 @@ mkdir -p "$OUTDIR"
 OUTDIR="$(cd "$OUTDIR" && pwd)"
 WORK="$(mktemp -d "${TMPDIR:-/tmp}/gpu_bench.XXXXXX")"
 SITE="$WORK/site"
-read -r LIM1 LIM2 LIM3 <<<"$LIMITS"
+read -r LIM1 LIM2 LIM3 LIM4 <<<"$LIMITS"
+[ -n "${LIM4:-}" ] || LIM4=$LIM2
 
 main() {
     export PYTHONUNBUFFERED=1
@@ -140,7 +146,7 @@ EOF
     local ts="${T_END:-0.8}" tp="${T_END:-0.4}"
     local spec
     for spec in "1 slump $RES $ts $LIM1" "2 slump $RES_BIG $ts $LIM2" \
-                "3 sphere $RES_BIG $tp $LIM3"; do
+                "3 sphere $RES_BIG $tp $LIM3" "4 slump $RES_HUGE $ts $LIM4"; do
         local k scene res tend lim
         read -r k scene res tend lim <<<"$spec"
         local name="${k}_${scene}_bingham_r${res}"
@@ -166,8 +172,9 @@ EOF
             sum="$OUTDIR/$name.summary.json"
         fi
         if [ -f "$WORK/$name/history.csv" ]; then
-            cp "$WORK/$name/history.csv" "$OUTDIR/$name.history.csv"
-            hist="$OUTDIR/$name.history.csv"
+            mkdir -p "$WORK/histories"
+            cp "$WORK/$name/history.csv" "$WORK/histories/$name.history.csv"
+            hist="$WORK/histories/$name.history.csv"
         fi
         echo "   rc $rc in $((SECONDS - t0)) s"
         printf '%s\t%s\tbingham\t%s\t%s\t%s\t%s\t%s\t%s\t\n' \
@@ -177,6 +184,7 @@ EOF
     echo "== table ($OUTDIR/gpu_bench.md)"
     "$PY" tools/gpu_bench_table.py --runs "$runs" --env "$WORK/env.json" \
         --out "$OUTDIR/gpu_bench.md"
+    [ -d "$WORK/histories" ] && tar -cf "$OUTDIR/histories.tar" -C "$WORK/histories" .
     echo "== done in $SECONDS s"
 }
 

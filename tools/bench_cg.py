@@ -1,0 +1,166 @@
+"""Time per CG iteration of the stress solve against its memory-traffic bound.
+
+    python tools/bench_cg.py --res 50 100 --out docs/bench_cg.md
+
+For each resolution the Bingham slump is stepped to ``--t`` (default 0.1 s), then the CG
+kernel of that step's last Newton matrix is launched on its own, running (no convergence:
+atol 0), in batches; the median time per iteration is compared with
+
+    bound = bytes per iteration / copy bandwidth,
+
+bytes per iteration = the listed indices times what each of the kernel's seven stages must
+read and write at least once (every array it touches, 8-byte reals, 6 per stress, 3 per
+face vector, 4 per cell coefficient, plus the 12-byte index of the list in each stage; a
+neighbour's value is taken as cached: the stencils are not counted twice), and the copy
+bandwidth measured in the same run by a Taichi kernel copying an array as large as the
+CG's working set, run the same way as the CG kernel (one thread below PCG.parallel_min
+listed indices), and by numpy on 256 MiB (memory, not cache). Also the launch cost: the same
+kernel when the state says "done" (every stage runs, no update is made).
+"""
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+# doubles read + written per listed index in each stage of pcg._cg_iteration
+STAGES = (
+    ("z = P^-1 r, r.z", 6 + 6 + 6 + 1),                 # r, pinv in; z, part out
+    ("p = z + beta p", 6 + 6 + 6),                     # z, p in; p out
+    ("tv = B^T p", 6 + 6 + 3),                          # p, W_s in; tv out
+    ("tv2 = dt/rho tv / W_f", 3 + 3 + 3),               # tv, W_f in; tv2 out
+    ("gamma = beta sigma Q p", 4 + 6 + 6 + 4),          # coef, sigma, p in; coef out
+    ("Hp, p.Hp", 3 + 6 + 6 + 4 + 6 + 6 + 6 + 1),        # tv2, sigma, p, coef, W_s, diag_b in; hp, part out
+    ("d += a p, r -= a Hp, r.r", 6 + 6 + 6 + 6 + 6 + 6 + 1),   # d, p, hp, r in; d, r, part out
+)
+INDEX_BYTES = 12
+
+
+def bytes_per_index() -> int:
+    return 8 * sum(n for _, n in STAGES) + INDEX_BYTES * len(STAGES)
+
+
+def measure(res: int, t: float, batches: int, per_batch: int, serial=None) -> dict:
+    import numpy as np
+    import taichi as ti
+    import taichi_vp as vp
+    from taichi_vp import pcg
+    from taichi_vp.scenes import slump_test
+
+    vp.init("cpu", "f64")
+    sim = vp.Simulation(slump_test.build("bingham", res, t, t))
+    while sim.t < t - 1e-12:
+        sim.step()
+    so = sim.win.solver
+    cg = so.cg
+    dt = sim.last.dt
+    args = so.hessian_args(dt / so.density)
+    n = so.n_act
+    serial = n < cg.parallel_min if serial is None else serial
+    scal = cg.scal.to_numpy()
+
+    def batch(state):
+        scal[pcg.STATE] = state
+        scal[pcg.ITS] = 0
+        cg.scal.from_numpy(scal)
+        ti.sync()
+        t0 = time.perf_counter()
+        for _ in range(per_batch):
+            pcg._cg_iteration(so.act, n, so.precond.diagonal, cg.r, cg.z, cg.p, cg.hp,
+                              so.dirn, cg.part, cg.part2, cg.scal, 0.0, 10 ** 9, *args,
+                              True, serial)
+        ti.sync()
+        return (time.perf_counter() - t0) / per_batch
+
+    so.precond.setup(so)
+    run = statistics.median(batch(pcg.RUNNING) for _ in range(batches))
+    idle = statistics.median(batch(pcg.CONVERGED) for _ in range(batches))
+
+    # copy bandwidth on a working set as large as the CG's, run the same way
+    nbytes = bytes_per_index() * n
+    size = max(nbytes // 16, 1024)          # two arrays of this many doubles: read + write
+    a = ti.ndarray(ti.f64, size)
+    b = ti.ndarray(ti.f64, size)
+    a.fill(1.0)
+
+    @ti.kernel
+    def copy(x: ti.types.ndarray(), y: ti.types.ndarray(), ser: ti.template()):
+        ti.loop_config(serialize=ser)
+        for i in range(x.shape[0]):
+            y[i] = x[i]
+
+    copy(a, b, serial)
+    times = []
+    for _ in range(batches):
+        t0 = time.perf_counter()
+        for _ in range(per_batch):
+            copy(a, b, serial)
+        ti.sync()
+        times.append((time.perf_counter() - t0) / per_batch)
+    t_copy = statistics.median(times)
+    bw_cache = 16 * size / t_copy
+    big = np.ones(32 * 1024 * 1024)
+    out = np.empty_like(big)
+    tn = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        np.copyto(out, big)
+        tn.append(time.perf_counter() - t0)
+    bw_mem = 16 * big.size / statistics.median(tn)
+    return dict(res=res, n=n, serial=serial, run_ms=1e3 * run, idle_ms=1e3 * idle,
+                bytes=nbytes, bw_cache=bw_cache, bw_mem=bw_mem,
+                bound_cache_ms=1e3 * nbytes / bw_cache, bound_mem_ms=1e3 * nbytes / bw_mem)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--res", type=int, nargs="+", default=[50, 100])
+    ap.add_argument("--t", type=float, default=0.1)
+    ap.add_argument("--batches", type=int, default=7)
+    ap.add_argument("--per-batch", type=int, default=40)
+    ap.add_argument("--both", action="store_true",
+                    help="also run each case with the other threading choice")
+    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "bench_cg.md"))
+    args = ap.parse_args(argv)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                            capture_output=True, text=True).stdout.strip()
+    rows = []
+    for r in args.res:
+        rows.append(measure(r, args.t, args.batches, args.per_batch))
+        if args.both:
+            rows.append(measure(r, args.t, args.batches, args.per_batch, not rows[-1]["serial"]))
+    lines = [f"Made by `python tools/bench_cg.py --res {' '.join(map(str, args.res))}` at "
+             f"commit `{commit}` on {platform.node()} ({platform.machine()}, "
+             f"{os.cpu_count()} cores), CPU, f64; medians of {args.batches} batches of "
+             f"{args.per_batch} iterations.", "",
+             f"Bytes per listed index and iteration: {bytes_per_index()} "
+             f"({sum(n for _, n in STAGES)} doubles over {len(STAGES)} stages, plus the "
+             f"index list).", "",
+             "| cells | listed indices | threads | time per iteration (ms) | of which launch "
+             "and stages without work (ms) | bytes per iteration (MB) | copy bandwidth, "
+             "same working set (GB/s) | bound (ms) | time / bound | memory bandwidth, "
+             "256 MiB numpy copy (GB/s) | bound from it (ms) | time / it |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['res']} | {r['n']} | {1 if r['serial'] else os.cpu_count()} | "
+            f"{r['run_ms']:.3f} | {r['idle_ms']:.3f} | {r['bytes'] / 1e6:.2f} | "
+            f"{r['bw_cache'] / 1e9:.1f} | {r['bound_cache_ms']:.3f} | "
+            f"{r['run_ms'] / r['bound_cache_ms']:.2f} | {r['bw_mem'] / 1e9:.1f} | "
+            f"{r['bound_mem_ms']:.3f} | {r['run_ms'] / r['bound_mem_ms']:.2f} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        with open(args.out + ".part", "w") as f:
+            f.write(text)
+        os.replace(args.out + ".part", args.out)
+
+
+if __name__ == "__main__":
+    main()
