@@ -13,8 +13,9 @@ object with two methods (see :mod:`taichi_vp.precond`):
 One CG iteration is one kernel launch (plus the preconditioner's): the product, the sums,
 alpha, beta and the updates are stages of one kernel, the scalars stay on the device, and
 the host reads them back every ``check_every`` iterations (iterations launched after
-convergence change nothing). Sums are taken in a fixed order, so CPU runs stay
-bit-reproducible.
+convergence change nothing). With a diagonal preconditioner ``z = P^-1 r`` and ``r.z`` are
+taken in the update stage and ``UNROLL`` iterations run per launch. Sums are taken in a
+fixed order, so CPU runs stay bit-reproducible.
 """
 
 import taichi as ti
@@ -24,10 +25,12 @@ from . import operators as ops
 from .reductions import CHUNK, sum_listed
 
 # the scalars the CG loop keeps on the device
-RZ, BETA, ALPHA, RR, STATE, ITS, PAP = range(7)
+RZ, BETA, ALPHA, RR, STATE, ITS, PAP, RZ_NEXT = range(8)
 N_SCALARS = 8
 # listed indices from which the CG loops run in parallel on a CPU (see PCG.parallel_min)
 PARALLEL_MIN = 30000
+# CG iterations per launch with a diagonal preconditioner (the kernel holds their stages)
+UNROLL = 2
 # STATE values
 RUNNING, CONVERGED, BREAKDOWN, CAPPED = 0, 1, 2, 3
 
@@ -41,7 +44,9 @@ class PCG:
         self.r, self.z, self.p, self.hp = v6(), v6(), v6(), v6()  # residual, P^-1 r, search, H p
         self.part = ti.ndarray(real, size)                 # per listed index partial sums
         self.part2 = ti.ndarray(real, size // CHUNK + 1)   # chunk sums
-        self.scal = ti.ndarray(real, N_SCALARS)            # see RZ .. PAP
+        self.part_v = ti.Vector.ndarray(2, real, size)     # (r.r, r.z) partial sums
+        self.part2_v = ti.Vector.ndarray(2, real, size // CHUNK + 1)
+        self.scal = ti.ndarray(real, N_SCALARS)            # see RZ .. RZ_NEXT
         self.check_every = 4      # CG iterations between reads of the device scalars
         # listed indices below which the CG kernel runs on one thread: on the 2-core test VM
         # a parallel loop costs ~55 us to dispatch, more than its work at the slump's size
@@ -60,20 +65,23 @@ class PCG:
         direction of negative or zero curvature was met; d is the last good iterate).
         act, n: the listed indices; hessian_args: the operator's arguments of the product
         (StressSolver.hessian_args)."""
-        _cg_init(act, n, grad, self.r, self.p, d, self.scal)
         diagonal = getattr(precond, "diagonal", None)
         fused = diagonal is not None
         pinv = diagonal if fused else self.z
+        serial = n < self.parallel_min
+        _cg_init(act, n, grad, pinv, self.r, self.z, self.p, d, self.part, self.part2,
+                 self.scal, fused, serial)
+        per_launch = UNROLL if fused else 1
         launched = 0
         while True:
-            batch = min(self.check_every, max_its - launched)
+            batch = -(-min(self.check_every, max_its - launched) // per_launch)
             for _ in range(batch):
                 if not fused:
                     precond.apply(self.r, self.z)
                 _cg_iteration(act, n, pinv, self.r, self.z, self.p, self.hp, d, self.part,
-                              self.part2, self.scal, atol, max_its, *hessian_args, fused,
-                              n < self.parallel_min)
-            launched += batch
+                              self.part2, self.part_v, self.part2_v, self.scal, atol,
+                              max_its, *hessian_args, fused, serial, per_launch)
+            launched += batch * per_launch
             s = self.scal.to_numpy()
             state, its = int(s[STATE]), int(s[ITS])
             if state != RUNNING or launched >= max_its:
@@ -86,71 +94,96 @@ class PCG:
 
 @ti.kernel
 def _cg_init(act: ti.types.ndarray(), n: ti.i32, grad: ti.types.ndarray(),
-             r: ti.types.ndarray(), p: ti.types.ndarray(), d: ti.types.ndarray(),
-             scal: ti.types.ndarray()):
-    """r = -grad, p = 0, d = 0 on the listed indices; the scalars to their start."""
+             pinv: ti.types.ndarray(), r: ti.types.ndarray(), z: ti.types.ndarray(),
+             p: ti.types.ndarray(), d: ti.types.ndarray(), part: ti.types.ndarray(),
+             part2: ti.types.ndarray(), scal: ti.types.ndarray(), fused: ti.template(),
+             serial: ti.template()):
+    """r = -grad, p = 0, d = 0 on the listed indices, the scalars to their start; if fused,
+    z = pinv r and its r.z for the first iteration."""
+    ti.loop_config(serialize=serial)
     for k in range(n):
         I = act[k]
-        r[I] = -grad[I]
+        rk = -grad[I]
+        r[I] = rk
         p[I] = p[I] * 0.0
         d[I] = d[I] * 0.0
+        if ti.static(fused):
+            zk = pinv[I] * rk
+            z[I] = zk
+            part[k] = (rk * zk).sum()
+    rz = 0.0
+    if ti.static(fused):
+        rz = sum_listed(part, part2, n, serial)
+    ti.loop_config(serialize=True)
     for i in range(scal.shape[0]):
         scal[i] = 0.0
     scal[RZ] = 1.0
+    scal[RZ_NEXT] = rz
 
 
 @ti.kernel
 def _cg_iteration(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
                   r: ti.types.ndarray(), z: ti.types.ndarray(), p: ti.types.ndarray(),
                   hp: ti.types.ndarray(), d: ti.types.ndarray(), part: ti.types.ndarray(),
-                  part2: ti.types.ndarray(), scal: ti.types.ndarray(), atol: float,
+                  part2: ti.types.ndarray(), part_v: ti.types.ndarray(),
+                  part2_v: ti.types.ndarray(), scal: ti.types.ndarray(), atol: float,
                   max_its: ti.i32, sig: ti.types.ndarray(), coef: ti.types.ndarray(),
                   ws: ti.types.ndarray(), wf: ti.types.ndarray(), diag_b: ti.types.ndarray(),
                   tv: ti.types.ndarray(), tv2: ti.types.ndarray(), walls: ops.walls_t,
                   inv_h: float, sdt: float, eps: float, periodic: ti.template(),
-                  fused: ti.template(), serial: ti.template()):
-    """One PCG iteration while scal[STATE] is RUNNING (else nothing changes):
-    z = P^-1 r (here if ``fused``: z = pinv r; else the preconditioner's launch did it),
-    beta = r.z / r.z_old, p = z + beta p, Hp, alpha = r.z / p.Hp, d += alpha p,
-    r -= alpha Hp, and the state from |r| against atol and the iteration cap."""
-    ti.loop_config(serialize=serial)
-    for k in range(n):
-        if scal[STATE] == RUNNING:
-            I = act[k]
-            if ti.static(fused):
-                z[I] = pinv[I] * r[I]
-            part[k] = (r[I] * z[I]).sum()
-    rz = sum_listed(part, part2, n, serial)
-    if scal[STATE] == RUNNING:
-        scal[BETA] = ti.select(scal[ITS] > 0.0, rz / scal[RZ], 0.0)
-        scal[RZ] = rz
-    ti.loop_config(serialize=serial)
-    for k in range(n):
-        if scal[STATE] == RUNNING:
-            I = act[k]
-            p[I] = z[I] + scal[BETA] * p[I]
-    pap = ops.hessian_stages(act, n, p, sig, coef, ws, wf, diag_b, tv, tv2, hp, part, part2,
-                             walls, inv_h, sdt, eps, periodic, serial)
-    if scal[STATE] == RUNNING:
-        scal[PAP] = pap
-        if pap > 0.0:
-            scal[ALPHA] = scal[RZ] / pap
+                  fused: ti.template(), serial: ti.template(), unroll: ti.template()):
+    """PCG iterations (``unroll`` of them: UNROLL if fused, else one) while scal[STATE] is RUNNING (else nothing
+    changes): beta = r.z / r.z_old, p = z + beta p, Hp, alpha = r.z / p.Hp, d += alpha p,
+    r -= alpha Hp, and the state from |r| against atol and the iteration cap. z = P^-1 r:
+    if ``fused``, z = pinv r in the update stage (with the next r.z); else the
+    preconditioner's own launch made z before this one."""
+    for _u in ti.static(range(unroll)):
+        rz = 0.0
+        if ti.static(fused):
+            rz = scal[RZ_NEXT]
         else:
-            scal[STATE] = BREAKDOWN
-    ti.loop_config(serialize=serial)
-    for k in range(n):
+            ti.loop_config(serialize=serial)
+            for k in range(n):
+                if scal[STATE] == RUNNING:
+                    I = act[k]
+                    part[k] = (r[I] * z[I]).sum()
+            rz = sum_listed(part, part2, n, serial)
         if scal[STATE] == RUNNING:
-            I = act[k]
-            a = scal[ALPHA]
-            d[I] += a * p[I]
-            rk = r[I] - a * hp[I]
-            r[I] = rk
-            part[k] = (rk * rk).sum()
-    rr = sum_listed(part, part2, n, serial)
-    if scal[STATE] == RUNNING:
-        scal[RR] = rr
-        scal[ITS] += 1.0
-        if ti.sqrt(rr) <= atol:
-            scal[STATE] = CONVERGED
-        elif scal[ITS] >= max_its:
-            scal[STATE] = CAPPED
+            scal[BETA] = ti.select(scal[ITS] > 0.0, rz / scal[RZ], 0.0)
+            scal[RZ] = rz
+        ti.loop_config(serialize=serial)
+        for k in range(n):
+            if scal[STATE] == RUNNING:
+                I = act[k]
+                p[I] = z[I] + scal[BETA] * p[I]
+        pap = ops.hessian_stages(act, n, p, sig, coef, ws, wf, diag_b, tv, tv2, hp, part,
+                                 part2, walls, inv_h, sdt, eps, periodic, serial)
+        if scal[STATE] == RUNNING:
+            scal[PAP] = pap
+            if pap > 0.0:
+                scal[ALPHA] = scal[RZ] / pap
+            else:
+                scal[STATE] = BREAKDOWN
+        ti.loop_config(serialize=serial)
+        for k in range(n):
+            if scal[STATE] == RUNNING:
+                I = act[k]
+                a = scal[ALPHA]
+                d[I] += a * p[I]
+                rk = r[I] - a * hp[I]
+                r[I] = rk
+                rzk = 0.0 * a
+                if ti.static(fused):
+                    zk = pinv[I] * rk
+                    z[I] = zk
+                    rzk = (rk * zk).sum()
+                part_v[k] = ti.Vector([(rk * rk).sum(), rzk])
+        sums = sum_listed(part_v, part2_v, n, serial)
+        if scal[STATE] == RUNNING:
+            scal[RR] = sums[0]
+            scal[RZ_NEXT] = sums[1]
+            scal[ITS] += 1.0
+            if ti.sqrt(sums[0]) <= atol:
+                scal[STATE] = CONVERGED
+            elif scal[ITS] >= max_its:
+                scal[STATE] = CAPPED

@@ -14,8 +14,9 @@ face vector, 4 per cell coefficient, plus the 12-byte index of the list in each 
 neighbour's value is taken as cached: the stencils are not counted twice), and the copy
 bandwidth measured in the same run by a Taichi kernel copying an array as large as the
 CG's working set, run the same way as the CG kernel (one thread below PCG.parallel_min
-listed indices), and by numpy on 256 MiB (memory, not cache). Also the launch cost: the same
-kernel when the state says "done" (every stage runs, no update is made).
+listed indices), and by numpy on 256 MiB (memory, not cache). The
+kernel's launches include its Python-side argument handling (the iterations run
+``pcg.UNROLL`` to a launch, as in the solver).
 """
 
 import argparse
@@ -29,15 +30,15 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-# doubles read + written per listed index in each stage of pcg._cg_iteration
+# doubles read + written per listed index in each stage of pcg._cg_iteration (Jacobi, fused)
 STAGES = (
-    ("z = P^-1 r, r.z", 6 + 6 + 6 + 1),                 # r, pinv in; z, part out
     ("p = z + beta p", 6 + 6 + 6),                     # z, p in; p out
     ("tv = B^T p", 6 + 6 + 3),                          # p, W_s in; tv out
     ("tv2 = dt/rho tv / W_f", 3 + 3 + 3),               # tv, W_f in; tv2 out
     ("gamma = beta sigma Q p", 4 + 6 + 6 + 4),          # coef, sigma, p in; coef out
     ("Hp, p.Hp", 3 + 6 + 6 + 4 + 6 + 6 + 6 + 1),        # tv2, sigma, p, coef, W_s, diag_b in; hp, part out
-    ("d += a p, r -= a Hp, r.r", 6 + 6 + 6 + 6 + 6 + 6 + 1),   # d, p, hp, r in; d, r, part out
+    ("d += a p, r -= a Hp, z = P^-1 r, r.r, r.z", 5 * 6 + 3 * 6 + 2),
+    # d, p, hp, r, pinv in; d, r, z, part out
 )
 INDEX_BYTES = 12
 
@@ -73,14 +74,13 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None) -> di
         t0 = time.perf_counter()
         for _ in range(per_batch):
             pcg._cg_iteration(so.act, n, so.precond.diagonal, cg.r, cg.z, cg.p, cg.hp,
-                              so.dirn, cg.part, cg.part2, cg.scal, 0.0, 10 ** 9, *args,
-                              True, serial)
+                              so.dirn, cg.part, cg.part2, cg.part_v, cg.part2_v, cg.scal,
+                              0.0, 10 ** 9, *args, True, serial, pcg.UNROLL)
         ti.sync()
-        return (time.perf_counter() - t0) / per_batch
+        return (time.perf_counter() - t0) / (per_batch * pcg.UNROLL)
 
     so.precond.setup(so)
     run = statistics.median(batch(pcg.RUNNING) for _ in range(batches))
-    idle = statistics.median(batch(pcg.CONVERGED) for _ in range(batches))
 
     # copy bandwidth on a working set as large as the CG's, run the same way
     nbytes = bytes_per_index() * n
@@ -113,7 +113,7 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None) -> di
         np.copyto(out, big)
         tn.append(time.perf_counter() - t0)
     bw_mem = 16 * big.size / statistics.median(tn)
-    return dict(res=res, n=n, serial=serial, run_ms=1e3 * run, idle_ms=1e3 * idle,
+    return dict(res=res, n=n, serial=serial, run_ms=1e3 * run,
                 bytes=nbytes, bw_cache=bw_cache, bw_mem=bw_mem,
                 bound_cache_ms=1e3 * nbytes / bw_cache, bound_mem_ms=1e3 * nbytes / bw_mem)
 
@@ -142,15 +142,15 @@ def main(argv=None):
              f"Bytes per listed index and iteration: {bytes_per_index()} "
              f"({sum(n for _, n in STAGES)} doubles over {len(STAGES)} stages, plus the "
              f"index list).", "",
-             "| cells | listed indices | threads | time per iteration (ms) | of which launch "
-             "and stages without work (ms) | bytes per iteration (MB) | copy bandwidth, "
+             "| cells | listed indices | threads | time per iteration (ms) | "
+             "bytes per iteration (MB) | copy bandwidth, "
              "same working set (GB/s) | bound (ms) | time / bound | memory bandwidth, "
              "256 MiB numpy copy (GB/s) | bound from it (ms) | time / it |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['res']} | {r['n']} | {1 if r['serial'] else os.cpu_count()} | "
-            f"{r['run_ms']:.3f} | {r['idle_ms']:.3f} | {r['bytes'] / 1e6:.2f} | "
+            f"{r['run_ms']:.3f} | {r['bytes'] / 1e6:.2f} | "
             f"{r['bw_cache'] / 1e9:.1f} | {r['bound_cache_ms']:.3f} | "
             f"{r['run_ms'] / r['bound_cache_ms']:.2f} | {r['bw_mem'] / 1e9:.1f} | "
             f"{r['bound_mem_ms']:.3f} | {r['run_ms'] / r['bound_mem_ms']:.2f} |")

@@ -13,6 +13,7 @@ import argparse
 import csv
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -32,9 +33,11 @@ def run_scene(script, fluid, res, t_end, extra=(), root=ROOT):
                "--res", str(res), "--t-end", str(t_end), "--out", out, "--quiet",
                "--frame-dt", str(t_end / 8), *extra]
         t0 = time.perf_counter()
+        c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         done = subprocess.run(cmd, capture_output=True, text=True,
                               env={**os.environ, "PYTHONPATH": root})
         wall = time.perf_counter() - t0
+        c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         if done.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
         with open(os.path.join(out, "summary.json")) as f:
@@ -43,6 +46,8 @@ def run_scene(script, fluid, res, t_end, extra=(), root=ROOT):
             vols = [float(r["fluid_volume_m3"]) for r in csv.DictReader(f)]
         summary["largest_volume_drift"] = max(abs(v / vols[0] - 1) for v in vols)
     summary["process_wall_s"] = wall
+    # CPU time (user + system) of the whole process over its wall time: cores kept busy
+    summary["process_cpu_s"] = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
     return summary
 
 

@@ -39,9 +39,11 @@ def run_in(tree, res, t_end, fluid="bingham"):
 def part1(baseline, res, t_end, repeats):
     tmp = tempfile.mkdtemp(prefix="bench_base_")
     base = os.path.join(tmp, "tree")
-    _git("worktree", "add", "--detach", base, baseline)
+    if baseline != "none":
+        _git("worktree", "add", "--detach", base, baseline)
     try:
-        trees = {"baseline": base, "current": ROOT}
+        trees = {"baseline": base, "current": ROOT} if baseline != "none" else \
+            {"current": ROOT}
         for tree in trees.values():        # compile (offline cache) outside the timings
             run_in(tree, 12, 0.05)
         rows = {k: [] for k in trees}
@@ -54,7 +56,8 @@ def part1(baseline, res, t_end, repeats):
                       flush=True)
         return rows
     finally:
-        _git("worktree", "remove", "--force", base)
+        if baseline != "none":
+            _git("worktree", "remove", "--force", base)
 
 
 def part2(resolutions, t_end, scene="slump", precond="jacobi"):
@@ -100,6 +103,7 @@ def main(argv=None):
     ap.add_argument("--scaling-res", type=int, nargs="+", default=[20, 30, 40, 50])
     ap.add_argument("--scaling-t", type=float, default=0.2)
     ap.add_argument("--skip-part1", action="store_true")
+    ap.add_argument("--skip-part2", action="store_true")
     ap.add_argument("--precond", nargs="+", default=["jacobi"])
     ap.add_argument("--sphere", action="store_true", help="also the Newtonian sphere")
     ap.add_argument("--sphere-t", type=float, default=0.3)
@@ -120,25 +124,29 @@ def main(argv=None):
                   f"`{args.baseline}`", "",
                   f"Alternating fresh processes, {args.repeats} of each, warm offline cache; "
                   "wall time of the run (scene built to summary written).", "",
-                  "| code | wall time (s) | steps | Newton | Newton / step | CG | CG / Newton "
-                  "| slump (mm) | spread (mm) | largest volume drift |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| code | wall time (s) | process CPU / wall | steps | Newton | Newton / step | "
+                  "CG | CG / Newton | slump (mm) | spread (mm) | largest volume drift |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, runs in rows.items():
             for s in runs:
                 lines.append(
-                    f"| {name} | {s['wall_time_s']:.1f} | {s['steps']} | "
+                    f"| {name} | {s['wall_time_s']:.1f} | "
+                    f"{s['process_cpu_s'] / s['process_wall_s']:.2f} | {s['steps']} | "
                     f"{s['newton_iterations_total']} | "
                     f"{s['newton_iterations_total'] / s['steps']:.1f} | "
                     f"{s['cg_iterations_total']} | "
                     f"{s['cg_iterations_total'] / max(1, s['newton_iterations_total']):.0f} | "
                     f"{s['slump_mm']:.1f} | {s['spread_mm']:.1f} | "
                     f"{100 * s['largest_volume_drift']:.2f} % |")
-        lines += ["", f"**Speed-up (ratio of median wall times): "
-                  f"{med['baseline'] / med['current']:.2f}x** "
-                  f"({med['baseline']:.1f} s against {med['current']:.1f} s).", ""]
+        if "baseline" in med:
+            lines += ["", f"**Speed-up (ratio of median wall times): "
+                      f"{med['baseline'] / med['current']:.2f}x** "
+                      f"({med['baseline']:.1f} s against {med['current']:.1f} s).", ""]
+        else:
+            lines += [""]
     print("part 2: CG per Newton step against fluid cells", flush=True)
-    cases = [("slump", "Bingham slump", args.scaling_t)]
-    if args.sphere:
+    cases = [] if args.skip_part2 else [("slump", "Bingham slump", args.scaling_t)]
+    if args.sphere and not args.skip_part2:
         cases.append(("sphere", "Newtonian sphere", args.sphere_t))
     for scene, label, t_s in cases:
         for pre in args.precond:
