@@ -149,6 +149,8 @@ class StressSolver:
         self.row_offsets = ti.ndarray(ti.i32, S[0] * S[1])   # list_marked's scan
         self.n_act = 0
         self.cg = PCG(S, R)   # CG work arrays and device scalars
+        self.part3 = ti.Vector.ndarray(3, R, size)      # the line search's partial sums
+        self.part3_2 = ti.Vector.ndarray(3, R, size // red.CHUNK + 1)
         self.precond = pc.make(self.options.preconditioner, self)
         self.last_info = None
         self.trace = []      # (Newton iteration, its CG count, |grad|/|B u*|, step) of a solve
@@ -328,27 +330,27 @@ class StressSolver:
                 eta = max(target, fmin, min(0.5, 0.9 * (gnorm / g_prev) ** 2))
             cg_its, _ = self._newton_direction(sdt, inv_h, eta * gnorm, opt.max_cg)
             cg_total += cg_its
-            slope = red.dot(self.grad, self.dirn, g.rows)
+            slope = self._dot_listed(self.grad, self.dirn)
             if not (slope < 0.0):
                 # not a descent direction (CG broke down): use the preconditioned gradient
                 self.precond.apply(self.grad, self.dirn)
                 _scale(self.dirn, -1.0)
-                slope = red.dot(self.grad, self.dirn, g.rows)
+                slope = self._dot_listed(self.grad, self.dirn)
             step, nb = self._line_search(sdt, inv_h, slope)
             backtracks += nb
             stalled = step < 0.1
             g_prev = gnorm
             if step > 0.0:
-                _axpy(self.sigma, step, self.dirn)
-                gnorm = self._evaluate(sdt, inv_h)
+                self._step(step)
+                gnorm = self._evaluate(sdt, inv_h, listed=True)
             else:
                 # Near the solution the change of Phi drowns in round-off; accept the full
                 # step only if it lowers the residual, else stop and say so.
-                _axpy(self.sigma, 1.0, self.dirn)
-                gnorm = self._evaluate(sdt, inv_h)
+                self._step(1.0)
+                gnorm = self._evaluate(sdt, inv_h, listed=True)
                 if not gnorm < g_prev:
-                    _axpy(self.sigma, -1.0, self.dirn)
-                    gnorm = self._evaluate(sdt, inv_h)
+                    self._step(-1.0)
+                    gnorm = self._evaluate(sdt, inv_h, listed=True)
                     message = "line search failed to decrease Phi or the residual"
                     break
             newton += 1
@@ -426,12 +428,25 @@ class StressSolver:
         ops.divergence_gather(x, g.w_stress, out, 1.0 / g.h)
         ops.fold_face_ghosts(out, g.walls_vec)
 
-    def _evaluate(self, sdt: float, inv_h: float, kappa: "float | None" = None) -> float:
+    def _evaluate(self, sdt: float, inv_h: float, kappa: "float | None" = None,
+                  listed: bool = False) -> float:
         """u(sigma), the cell coefficients (rigid curvature kappa, default the options')
-        and grad Phi at the current sigma; returns |grad|."""
+        and grad Phi at the current sigma; returns |grad|.
+
+        listed: only at the listed indices, in one kernel (serial on a CPU below
+        PCG.parallel_min). The same values: after a whole evaluation of this solve, sigma
+        changes only on the list, so B^T sigma, u, the coefficients and grad change only
+        there (a folded ghost face adds into a face within one index of the weight that
+        reached it, so on the list). Not with periodic axes (a fold wraps across the box)."""
         g = self.grid
-        self._update_coefficients(self.sigma, self.options.rigid_curvature
-                                  if kappa is None else kappa)
+        kappa = self.options.rigid_curvature if kappa is None else kappa
+        if listed and not self._periodic:
+            return math.sqrt(_evaluate_listed(
+                self.act, self.n_act, self.sigma, self.ustar, g.w_cell, g.w_stress, g.w_face,
+                g.ok_face, self.coef, self.bt, self.vel, self.grad, self.diag_b,
+                self.cg.part, self.cg.part2, g.walls_vec, inv_h, sdt, self._model[0],
+                *self._model[1], kappa, self._serial()))
+        self._update_coefficients(self.sigma, kappa)
         self._divergence(self.sigma, self.bt)
         ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.vel, sdt,
                                      True)
@@ -439,6 +454,9 @@ class StressSolver:
         ops.strain_plus_potential(self.vel, self.sigma, self.sigma, self.coef, g.w_stress,
                                   self.diag_b, self.grad, inv_h, 0.0, ops.MODE_GRAD)
         return math.sqrt(red.dot(self.grad, self.grad, g.rows))
+
+    def _serial(self) -> bool:
+        return self.n_act < self.cg.parallel_min
 
     def hessian_args(self, sdt: float):
         """The operator's part of a Hessian product's arguments (see ops.hessian_stages),
@@ -459,6 +477,15 @@ class StressSolver:
                                   self.cg.part2, g.walls_vec, 1.0 / g.h, sdt, eps,
                                   self._periodic)
 
+    def _dot_listed(self, a, b) -> float:
+        """a . b over the listed indices (both 0 off the list), in a fixed order."""
+        return _dot_listed(self.act, self.n_act, a, b, self.cg.part, self.cg.part2,
+                           self._serial())
+
+    def _step(self, t: float) -> None:
+        """sigma += t d on the listed indices (d is 0 off the list)."""
+        _axpy_listed(self.act, self.n_act, self.sigma, t, self.dirn, self._serial())
+
     def _newton_direction(self, sdt, inv_h, atol, max_cg):
         """Preconditioned CG for Hess d = -grad, to |residual| <= atol, on the listed
         indices. Returns (iterations, ok)."""
@@ -470,15 +497,29 @@ class StressSolver:
         """Backtracking on Phi(sigma + t d); the quadratic part is exact in t, the potential
         part is summed cell by cell as differences. Returns (t, backtracks)."""
         g = self.grid
-        self._divergence(self.dirn, self.tv)
-        lin = sdt * red.dot_faces(self.bt, self.tv, g.w_face, g.rows) \
-            - red.dot(self.dirn, self.bus, g.rows)
-        quad = sdt * red.dot_faces(self.tv, self.tv, g.w_face, g.rows)
-        ops.fill_stress_ghosts(self.dirn, g.walls_vec)
+        listed = not self._periodic     # (see _evaluate)
+        if listed:
+            lq = _line_terms_listed(self.act, self.n_act, self.dirn, g.w_stress, g.w_face,
+                                    self.bt, self.bus, self.tv, self.part3,
+                                    self.part3_2, g.walls_vec, 1.0 / g.h, self._serial())
+            lin, quad = sdt * lq[0] - lq[1], sdt * lq[2]
+        else:
+            self._divergence(self.dirn, self.tv)
+            lin = sdt * red.dot_faces(self.bt, self.tv, g.w_face, g.rows) \
+                - red.dot(self.dirn, self.bus, g.rows)
+            quad = sdt * red.dot_faces(self.tv, self.tv, g.w_face, g.rows)
+            ops.fill_stress_ghosts(self.dirn, g.walls_vec)
         t = 1.0
         for nb in range(40):
-            dphi = t * lin + 0.5 * t * t * quad + _delta_potential(
-                self.sigma, self.dirn, t, g.w_cell, g.rows, self._model[0], *self._model[1])
+            if listed:
+                pot = _delta_potential_listed(self.act, self.n_act, self.sigma, self.dirn, t,
+                                              g.w_cell, self.cg.part, self.cg.part2,
+                                              self._model[0], *self._model[1],
+                                              self._serial())
+            else:
+                pot = _delta_potential(self.sigma, self.dirn, t, g.w_cell, g.rows,
+                                       self._model[0], *self._model[1])
+            dphi = t * lin + 0.5 * t * t * quad + pot
             if dphi <= self.options.armijo * t * slope:
                 return t, nb
             t *= 0.5
@@ -604,3 +645,127 @@ def _axpy(y: ti.types.ndarray(), a: float, x: ti.types.ndarray()):
     """y += a x"""
     for I in ti.grouped(y):
         y[I] += a * x[I]
+
+
+# ---------------------------------------------------------------------------------------
+# listed kernels of the Newton loop (see StressSolver._evaluate for why they suffice)
+# ---------------------------------------------------------------------------------------
+@ti.func
+def _coefficients_at(sig: ti.template(), wc: ti.template(), I, n, kind: ti.template(),
+                     mubar, k, m, delta, floor):
+    """_cell_coefficients at storage index I."""
+    r = ti.Vector([0.0, 0.0, 0.0, 0.0])
+    w = wc[I]
+    if w > 0.0 and _is_cell(I, n):
+        f, a, b = potential(ops.cell_j2(sig, I), kind, mubar, k, m, delta)
+        r = ti.Vector([w * a, w * b, 0.0, w * ti.max(a, floor / mubar)])
+    return r
+
+
+@ti.kernel
+def _evaluate_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray(),
+                     ustar: ti.types.ndarray(), wc: ti.types.ndarray(),
+                     ws: ti.types.ndarray(), wf: ti.types.ndarray(), fok: ti.types.ndarray(),
+                     coef: ti.types.ndarray(), bt: ti.types.ndarray(),
+                     vel: ti.types.ndarray(), grad: ti.types.ndarray(),
+                     diag_b: ti.types.ndarray(), part: ti.types.ndarray(),
+                     part2: ti.types.ndarray(), walls: ops.walls_t, inv_h: float, sdt: float,
+                     kind: ti.template(), mubar: float, k: float, m: float, delta: float,
+                     floor: float, serial: ti.template()) -> float:
+    """StressSolver._evaluate on the listed indices (no periodic axis): coefficients,
+    bt = B^T sigma (folded), u = u* - dt/rho bt / W_f (ghosts filled), grad Phi; returns
+    |grad|^2."""
+    nc = ops._sizes(wc)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        coef[I] = _coefficients_at(sig, wc, I, nc, kind, mubar, k, m, delta, floor)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        bt[I] = ops._divergence_at(sig, ws, I) * inv_h
+    for d in ti.static((2, 1, 0)):
+        ops._fold_face_ghosts_axis(bt, walls, d, serial)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        vel[I] = ops.velocity_at(bt, ustar, wf, fok, I, sdt, True)
+    for d in ti.static(range(3)):
+        ops._fill_face_ghosts_axis(vel, walls, d, serial)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        g = ops._strain_potential_at(vel, sig, sig, coef, ws, diag_b, I, inv_h, 0.0,
+                                     ops.MODE_GRAD)
+        grad[I] = g
+        part[q] = (g * g).sum()
+    return red.sum_listed(part, part2, n, serial)
+
+
+@ti.kernel
+def _line_terms_listed(act: ti.types.ndarray(), n: ti.i32, d: ti.types.ndarray(),
+                       ws: ti.types.ndarray(), wf: ti.types.ndarray(),
+                       bt: ti.types.ndarray(), bus: ti.types.ndarray(),
+                       tv: ti.types.ndarray(), part: ti.types.ndarray(),
+                       part2: ti.types.ndarray(), walls: ops.walls_t, inv_h: float,
+                       serial: ti.template()) -> ti.types.vector(3, float):
+    """tv = B^T d (folded) on the listed indices; returns (sum_f bt tv / W_f, d . B u*,
+    sum_f tv^2 / W_f) over them."""
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        tv[I] = ops._divergence_at(d, ws, I) * inv_h
+    for a in ti.static((2, 1, 0)):
+        ops._fold_face_ghosts_axis(tv, walls, a, serial)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        r = ti.Vector([0.0, (d[I] * bus[I]).sum(), 0.0])
+        for c in ti.static(range(3)):
+            w = wf[I][c]
+            if w > 0.0:
+                r[0] += bt[I][c] * tv[I][c] / w
+                r[2] += tv[I][c] * tv[I][c] / w
+        part[q] = r
+    return red.sum_listed(part, part2, n, serial)
+
+
+@ti.kernel
+def _delta_potential_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray(),
+                            d: ti.types.ndarray(), t: float, wc: ti.types.ndarray(),
+                            part: ti.types.ndarray(), part2: ti.types.ndarray(),
+                            kind: ti.template(), mubar: float, k: float, m: float,
+                            delta: float, serial: ti.template()) -> float:
+    """_delta_potential over the listed cells (every cell with fluid is listed)."""
+    nc = ops._sizes(wc)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        s = 0.0
+        if wc[I] > 0.0 and _is_cell(I, nc):
+            f1, a1, b1 = potential(_j2_along(sig, d, t, I), kind, mubar, k, m, delta)
+            f0, a0, b0 = potential(ops.cell_j2(sig, I), kind, mubar, k, m, delta)
+            s = wc[I] * (f1 - f0)
+        part[q] = s
+    return red.sum_listed(part, part2, n, serial)
+
+
+@ti.kernel
+def _dot_listed(act: ti.types.ndarray(), n: ti.i32, a: ti.types.ndarray(),
+                b: ti.types.ndarray(), part: ti.types.ndarray(), part2: ti.types.ndarray(),
+                serial: ti.template()) -> float:
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        part[q] = (a[I] * b[I]).sum()
+    return red.sum_listed(part, part2, n, serial)
+
+
+@ti.kernel
+def _axpy_listed(act: ti.types.ndarray(), n: ti.i32, y: ti.types.ndarray(), t: float,
+                 x: ti.types.ndarray(), serial: ti.template()):
+    """y += t x on the listed indices."""
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        y[I] += t * x[I]
