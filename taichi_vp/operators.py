@@ -271,6 +271,20 @@ def strain_plus_potential(vel: ti.types.ndarray(), sig: ti.types.ndarray(),
 
 
 @ti.func
+def divergence_listed_stages(act: ti.template(), n, x: ti.template(), ws: ti.template(),
+                             out: ti.template(), walls, inv_h, serial: ti.template()):
+    """out = B^T x at the listed indices, ghosts folded, as stages of a kernel (call at
+    kernel level). Off the list out keeps what it held: a product there is 0, and a folded
+    ghost adds only into a listed face (within one index of the weight that reached it)."""
+    ti.loop_config(serialize=serial)
+    for k in range(n):
+        I = act[k]
+        out[I] = _divergence_at(x, ws, I) * inv_h
+    for d in ti.static((2, 1, 0)):
+        _fold_face_ghosts_axis(out, walls, d, serial)
+
+
+@ti.func
 def hessian_stages(act: ti.template(), n, x: ti.template(), sig: ti.template(),
                    coef: ti.template(), ws: ti.template(), wf: ti.template(),
                    diag_b: ti.template(), tv: ti.template(), tv2: ti.template(),
@@ -288,12 +302,7 @@ def hessian_stages(act: ti.template(), n, x: ti.template(), sig: ti.template(),
     CPU's thread-pool dispatch costs more than the work)."""
     if ti.static(periodic):   # (without a periodic axis both ghost fills change nothing)
         fill_stress_ghosts_f(x, walls, serial)
-    ti.loop_config(serialize=serial)
-    for k in range(n):
-        I = act[k]
-        tv[I] = _divergence_at(x, ws, I) * inv_h
-    for d in ti.static((2, 1, 0)):
-        _fold_face_ghosts_axis(tv, walls, d, serial)
+    divergence_listed_stages(act, n, x, ws, tv, walls, inv_h, serial)
     ti.loop_config(serialize=serial)
     for k in range(n):
         I = act[k]

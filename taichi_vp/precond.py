@@ -21,13 +21,10 @@ one also exposes ``diagonal`` (the array of P^-1), which the CG kernel applies i
 
 import math
 
-import numpy as np
 import taichi as ti
 
 from .layout import EDGE_CELLS, PAD
-from . import backend
 from . import operators as ops
-from .pcg import PARALLEL_MIN
 
 
 class Jacobi:
@@ -106,7 +103,7 @@ class Multigrid:
     levels are packed one after another in flat arrays; a cell's matrix row is
     (diagonal, coupling to +x, to +y, to +z). Coarse matrices are Galerkin products with
     piecewise-constant prolongation (a coarse cell is the sum of its up to 8 children).
-    Runs on one thread below ``PCG.parallel_min`` listed indices, like the CG kernel."""
+    Runs on one thread where the solver's listed kernels do (StressSolver.serial_kernels)."""
 
     name = "multigrid"
 
@@ -130,7 +127,6 @@ class Multigrid:
         m = max(total, 1)
         self.ac = ti.Vector.ndarray(4, R, m)       # coarse rows
         self.xc, self.tc, self.bc = (ti.ndarray(R, m) for _ in range(3))
-        self.serial = backend.current()["device"] in ("x64", "arm64")
         self.act = None
         self.n_act = 0
 
@@ -140,7 +136,7 @@ class Multigrid:
         _pressure_rows(g.w_stress, g.w_face, self.a0, sdt / (3.0 * g.h * g.h))
         _galerkin(self.a0, self.ac, self.table, self.levels)
         self.act, self.n_act = solver.act, solver.n_act
-        self._serial = self.serial and solver.n_act < PARALLEL_MIN
+        self._serial = solver.serial_kernels()
 
     def setup(self, solver) -> None:
         self.jacobi.setup(solver)

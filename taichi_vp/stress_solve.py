@@ -445,7 +445,7 @@ class StressSolver:
                 self.act, self.n_act, self.sigma, self.ustar, g.w_cell, g.w_stress, g.w_face,
                 g.ok_face, self.coef, self.bt, self.vel, self.grad, self.diag_b,
                 self.cg.part, self.cg.part2, g.walls_vec, inv_h, sdt, self._model[0],
-                *self._model[1], kappa, self._serial()))
+                *self._model[1], kappa, self.serial_kernels()))
         self._update_coefficients(self.sigma, kappa)
         self._divergence(self.sigma, self.bt)
         ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.vel, sdt,
@@ -455,7 +455,8 @@ class StressSolver:
                                   self.diag_b, self.grad, inv_h, 0.0, ops.MODE_GRAD)
         return math.sqrt(red.dot(self.grad, self.grad, g.rows))
 
-    def _serial(self) -> bool:
+    def serial_kernels(self) -> bool:
+        """Whether the listed kernels run on one thread (a CPU below PCG.parallel_min)."""
         return self.n_act < self.cg.parallel_min
 
     def hessian_args(self, sdt: float):
@@ -480,11 +481,11 @@ class StressSolver:
     def _dot_listed(self, a, b) -> float:
         """a . b over the listed indices (both 0 off the list), in a fixed order."""
         return _dot_listed(self.act, self.n_act, a, b, self.cg.part, self.cg.part2,
-                           self._serial())
+                           self.serial_kernels())
 
     def _step(self, t: float) -> None:
         """sigma += t d on the listed indices (d is 0 off the list)."""
-        _axpy_listed(self.act, self.n_act, self.sigma, t, self.dirn, self._serial())
+        _axpy_listed(self.act, self.n_act, self.sigma, t, self.dirn, self.serial_kernels())
 
     def _newton_direction(self, sdt, inv_h, atol, max_cg):
         """Preconditioned CG for Hess d = -grad, to |residual| <= atol, on the listed
@@ -501,7 +502,7 @@ class StressSolver:
         if listed:
             lq = _line_terms_listed(self.act, self.n_act, self.dirn, g.w_stress, g.w_face,
                                     self.bt, self.bus, self.tv, self.part3,
-                                    self.part3_2, g.walls_vec, 1.0 / g.h, self._serial())
+                                    self.part3_2, g.walls_vec, 1.0 / g.h, self.serial_kernels())
             lin, quad = sdt * lq[0] - lq[1], sdt * lq[2]
         else:
             self._divergence(self.dirn, self.tv)
@@ -515,7 +516,7 @@ class StressSolver:
                 pot = _delta_potential_listed(self.act, self.n_act, self.sigma, self.dirn, t,
                                               g.w_cell, self.cg.part, self.cg.part2,
                                               self._model[0], *self._model[1],
-                                              self._serial())
+                                              self.serial_kernels())
             else:
                 pot = _delta_potential(self.sigma, self.dirn, t, g.w_cell, g.rows,
                                        self._model[0], *self._model[1])
@@ -640,11 +641,6 @@ def _scale(y: ti.types.ndarray(), t: float):
         y[I] = t * y[I]
 
 
-@ti.kernel
-def _axpy(y: ti.types.ndarray(), a: float, x: ti.types.ndarray()):
-    """y += a x"""
-    for I in ti.grouped(y):
-        y[I] += a * x[I]
 
 
 # ---------------------------------------------------------------------------------------
@@ -680,12 +676,7 @@ def _evaluate_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray()
     for q in range(n):
         I = act[q]
         coef[I] = _coefficients_at(sig, wc, I, nc, kind, mubar, k, m, delta, floor)
-    ti.loop_config(serialize=serial)
-    for q in range(n):
-        I = act[q]
-        bt[I] = ops._divergence_at(sig, ws, I) * inv_h
-    for d in ti.static((2, 1, 0)):
-        ops._fold_face_ghosts_axis(bt, walls, d, serial)
+    ops.divergence_listed_stages(act, n, sig, ws, bt, walls, inv_h, serial)
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
@@ -711,12 +702,7 @@ def _line_terms_listed(act: ti.types.ndarray(), n: ti.i32, d: ti.types.ndarray()
                        serial: ti.template()) -> ti.types.vector(3, float):
     """tv = B^T d (folded) on the listed indices; returns (sum_f bt tv / W_f, d . B u*,
     sum_f tv^2 / W_f) over them."""
-    ti.loop_config(serialize=serial)
-    for q in range(n):
-        I = act[q]
-        tv[I] = ops._divergence_at(d, ws, I) * inv_h
-    for a in ti.static((2, 1, 0)):
-        ops._fold_face_ghosts_axis(tv, walls, a, serial)
+    ops.divergence_listed_stages(act, n, d, ws, tv, walls, inv_h, serial)
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]

@@ -214,3 +214,31 @@ def test_multigrid_solves_the_pressure_with_fewer_iterations():
         assert np.abs(p[full] - RHO * G * (0.73 - z[full])).max() < 1e-5 * RHO * G * 0.73
         counts[precond] = info.cg_iterations
     assert counts["multigrid"] <= 0.5 * counts["jacobi"], counts
+
+
+@pytest.mark.parametrize("precond", ["jacobi", "multigrid"])
+def test_parallel_kernels_give_the_serial_solve(precond):
+    """The CG and Newton-loop kernels run on one thread below pcg.PARALLEL_MIN listed
+    indices on a CPU and in parallel otherwise (always on a GPU): both give the same solve
+    to round-off (the sums are taken in the same order; the compiled loops may round
+    differently), so the GPU's path is exercised here. A race or a stage that misses a
+    barrier would be off by far more."""
+    out = []
+    for parallel_min in (10 ** 9, 0):
+        grid = vp.MacGrid((6, 5, 8), 0.05)
+        block(grid, (0.0, 0.0, 0.0), (0.2, 0.15, 0.3))
+        solver = vp.StressSolver(grid, MODELS["newtonian"], RHO,
+                                 vp.SolverOptions(tol=1e-8, preconditioner=precond))
+        solver.cg.parallel_min = parallel_min
+        assert solver.serial_kernels() == (parallel_min > 0)
+        u, v, w = (np.zeros(s) for s in ((7, 5, 8), (6, 6, 8), (6, 5, 9)))
+        u[2:5] = 0.05
+        w[:] = -G * 0.01
+        solver.set_ustar(u, v, w)
+        info = solver.solve(0.01, warm_start=False)
+        assert info.converged, info
+        out.append((info.cg_iterations, np.concatenate([f.ravel() for f in
+                                                        solver.velocity()])))
+    assert abs(out[0][0] - out[1][0]) <= 2
+    scale = np.abs(out[0][1]).max()
+    assert np.abs(out[1][1] - out[0][1]).max() <= 1e-9 * scale

@@ -135,7 +135,8 @@ def main(argv=None):
         rows.append(measure(r, args.t, args.batches, args.per_batch))
         if args.both:
             rows.append(measure(r, args.t, args.batches, args.per_batch, not rows[-1]["serial"]))
-    lines = [f"Made by `python tools/bench_cg.py --res {' '.join(map(str, args.res))}` at "
+    flags = f"--res {' '.join(map(str, args.res))}{' --both' if args.both else ''}"
+    lines = [f"Made by `python tools/bench_cg.py {flags}` at "
              f"commit `{commit}` on {platform.node()} ({platform.machine()}, "
              f"{os.cpu_count()} cores), CPU, f64; medians of {args.batches} batches of "
              f"{args.per_batch} iterations.", "",
