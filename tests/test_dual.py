@@ -48,6 +48,17 @@ def test_gradient_matches_finite_differences(setup, model):
     assert abs(fd - an) <= 1e-6 * max(abs(an), 1.0), (fd, an)
 
 
+def hessian_and_differences(solver, dt, s0, d, eps):
+    """(Hess Phi d at s0, central differences of grad Phi along d with step eps)."""
+    solver.sigma.from_numpy(s0)
+    hd = solver.hessian_apply(dt, d)
+    solver.sigma.from_numpy(s0 + eps * d)
+    gp = solver.gradient(dt)
+    solver.sigma.from_numpy(s0 - eps * d)
+    gm = solver.gradient(dt)
+    return hd, (gp - gm) / (2 * eps)
+
+
 @pytest.mark.parametrize("model", sorted(MODELS))
 def test_hessian_matches_gradient_differences(setup, model):
     grid, solver, rng = setup
@@ -55,14 +66,7 @@ def test_hessian_matches_gradient_differences(setup, model):
     dt = 0.05
     s0 = random_stress(grid, rng, scale=4.0)
     d = random_stress(grid, rng)
-    solver.sigma.from_numpy(s0)
-    hd = solver.hessian_apply(dt, d)
-    eps = 1e-6
-    solver.sigma.from_numpy(s0 + eps * d)
-    gp = solver.gradient(dt)
-    solver.sigma.from_numpy(s0 - eps * d)
-    gm = solver.gradient(dt)
-    fd = (gp - gm) / (2 * eps)
+    hd, fd = hessian_and_differences(solver, dt, s0, d, 1e-6)
     err = np.abs(fd - hd).max()
     assert err <= 1e-5 * np.abs(hd).max(), err
     # and the Hessian is symmetric: e . H d == d . H e
@@ -92,13 +96,5 @@ def test_hessian_check_after_a_solve_with_rigid_curvature():
     wc = grid.cell_fractions()
     rigid = (wc > 0) & (q < model.shear_yield_stress * (1 - 1e-3))
     assert rigid.sum() >= 5, "the check needs rigid cells"
-    d = random_stress(grid, rng)
-    solver.sigma.from_numpy(s0)
-    hd = solver.hessian_apply(dt, d)
-    eps = 1e-7
-    solver.sigma.from_numpy(s0 + eps * d)
-    gp = solver.gradient(dt)
-    solver.sigma.from_numpy(s0 - eps * d)
-    gm = solver.gradient(dt)
-    fd = (gp - gm) / (2 * eps)
+    hd, fd = hessian_and_differences(solver, dt, s0, random_stress(grid, rng), 1e-7)
     assert np.abs(fd - hd).max() <= 1e-5 * np.abs(hd).max()
