@@ -242,8 +242,9 @@ def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, determi
 
 
 @ti.kernel
-def bounds(x: ti.types.ndarray()) -> ti.types.vector(6, float):
-    """(min x, min y, min z, max x, max y, max z) of the particle positions (m)."""
+def bounds(x: ti.types.ndarray()) -> ti.types.vector(6, ti.f64):
+    """(min x, min y, min z, max x, max y, max z) of the particle positions (m). (f64 named:
+    a bare ``float`` in a vector type is fixed at import, before ``init``, as f32.)"""
     b = ti.Vector([1e30, 1e30, 1e30, -1e30, -1e30, -1e30])
     for p in range(x.shape[0]):
         for d in ti.static(range(3)):

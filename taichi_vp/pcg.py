@@ -13,7 +13,7 @@ object with two methods (see :mod:`taichi_vp.precond`):
 One CG iteration is one kernel launch (plus the preconditioner's): the product, the sums,
 alpha, beta and the updates are stages of one kernel, the scalars stay on the device, and
 the host reads them back every ``check_every`` iterations (iterations launched after
-convergence change nothing). With a diagonal preconditioner ``z = P^-1 r`` and ``r.z`` are
+convergence leave d, r and the scalars as they are; only scratch arrays are rewritten). With a diagonal preconditioner ``z = P^-1 r`` and ``r.z`` are
 taken in the update stage and ``UNROLL`` iterations run per launch. Sums are taken in a
 fixed order, so CPU runs stay bit-reproducible.
 """

@@ -16,7 +16,9 @@ one also exposes ``diagonal`` (the array of P^-1), which the CG kernel applies i
   weights the operator uses). Its condition number grows like 1/h^2, which is what makes
   Jacobi CG need iterations growing like 1/h. The rest (deviatoric normal stresses and
   shear stresses) keeps Jacobi: ``P^-1 = E V E^T + Pi D^-1 Pi``, Pi the projection off the
-  pressure direction, V the V-cycle (symmetric, so P is SPD and CG applies).
+  pressure direction, V the V-cycle (symmetric, so P is SPD and CG applies). Along a
+  periodic axis the hierarchy does not wrap (the coupling across the box's seam is left
+  out): P is still SPD there, only a poorer approximation.
 """
 
 import math
@@ -44,7 +46,9 @@ class Jacobi:
         jacobi_inverse(solver.sigma, solver.coef, g.w_stress, solver.diag_b, self.diagonal,
                        solver.options.proximal)
 
-    def apply(self, r, z) -> None:   # (the CG kernel applies it fused; this is for checks)
+    def apply(self, r, z) -> None:
+        """z = P^-1 r (over the whole grid; the diagonal is 0 off the list). The CG kernel
+        applies it fused; this serves the solver's fallback direction and checks."""
         _times(self.diagonal, r, z)
 
 

@@ -12,8 +12,9 @@ left is the convex dual
     grad Phi   = -B u(sigma) + grad F(sigma)          (the constitutive-law residual, 1/s),
     Hess Phi   = dt B M^-1 B^T + Hess F               (applied matrix-free, never assembled),
 
-minimised by Newton's method: each direction by Jacobi-preconditioned conjugate gradients,
-then a backtracking (Armijo) line search on Phi. Convergence: ``|grad Phi| <= tol |B u*|``.
+minimised by Newton's method: each direction by preconditioned conjugate gradients
+(:mod:`taichi_vp.pcg`, with a preconditioner of :mod:`taichi_vp.precond`: Jacobi by
+default), then a backtracking (Armijo) line search on Phi. Convergence: ``|grad Phi| <= tol |B u*|``.
 After the solve the momentum balance ``rho W_f (u - u*)/dt = -(B^T sigma)_f`` holds exactly,
 the discrete constitutive law and incompressibility hold to the tolerance, and the
 traction-free surface and the wall conditions hold by construction.
@@ -77,6 +78,8 @@ class SolverOptions:
     default None: 0.2 for a fluid with a yield stress at tol >= 1e-6, where the kinks of the
     yield surface defeat the superlinear forcing, else 0). It changes the cost, never the
     solution.
+    preconditioner: ``jacobi`` (default) or ``multigrid`` (see :mod:`taichi_vp.precond`);
+    it changes the CG count, never the solution.
     on_failure: ``warn``, ``raise`` or ``ignore``."""
 
     tol: float = 1e-9
@@ -699,9 +702,11 @@ def _line_terms_listed(act: ti.types.ndarray(), n: ti.i32, d: ti.types.ndarray()
                        bt: ti.types.ndarray(), bus: ti.types.ndarray(),
                        tv: ti.types.ndarray(), part: ti.types.ndarray(),
                        part2: ti.types.ndarray(), walls: ops.walls_t, inv_h: float,
-                       serial: ti.template()) -> ti.types.vector(3, float):
+                       serial: ti.template()) -> ti.types.vector(3, ti.f64):
     """tv = B^T d (folded) on the listed indices; returns (sum_f bt tv / W_f, d . B u*,
-    sum_f tv^2 / W_f) over them."""
+    sum_f tv^2 / W_f) over them. (The return type names f64: a bare ``float`` in a vector
+    type is fixed when the module is imported, before ``init`` picks the precision, and
+    would round the sums to f32.)"""
     ops.divergence_listed_stages(act, n, d, ws, tv, walls, inv_h, serial)
     ti.loop_config(serialize=serial)
     for q in range(n):
