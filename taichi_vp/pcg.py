@@ -52,7 +52,6 @@ class PCG:
         # a parallel loop costs ~55 us to dispatch, more than its work at the slump's size
         self.parallel_min = PARALLEL_MIN if backend.current()["device"] in ("x64", "arm64") \
             else 0
-        self.last_state = RUNNING
 
     def clear(self) -> None:
         """Zero the vectors (off the listed indices they must stay 0)."""
@@ -86,7 +85,6 @@ class PCG:
             state, its = int(s[STATE]), int(s[ITS])
             if state != RUNNING or launched >= max_its:
                 break
-        self.last_state = state
         if state == BREAKDOWN:
             return its, its > 0
         return its, state == CONVERGED

@@ -251,6 +251,19 @@ def _apply_rowc(ac: ti.template(), x: ti.template(), table, lvl: ti.template(), 
 
 
 @ti.func
+def _jacobi_update(x, b, ax, dg, omega, first: ti.template()):
+    """One damped-Jacobi value of a cell: x + omega (b - A x) / A_cc (from x = 0 on the
+    first sweep: omega b / A_cc); 0 where the cell is not an unknown (A_cc = 0)."""
+    v = 0.0 * dg
+    if dg > 0.0:
+        if ti.static(first):
+            v = omega * b / dg
+        else:
+            v = x + omega * (b - ax) / dg
+    return v
+
+
+@ti.func
 def _smooth0(act: ti.template(), n, a0: ti.template(), x: ti.template(), t: ti.template(),
              b: ti.template(), omega, sweeps: ti.template(), from_zero: ti.template(),
              serial: ti.template()):
@@ -260,13 +273,11 @@ def _smooth0(act: ti.template(), n, a0: ti.template(), x: ti.template(), t: ti.t
         for k in range(n):
             I = act[k]
             dg = a0[I][0]
-            v = 0.0 * dg
-            if dg > 0.0:
-                if ti.static(from_zero and it == 0):
-                    v = omega * b[I] / dg
-                else:
-                    v = x[I] + omega * (b[I] - _apply_row0(a0, x, I)) / dg
-            t[I] = v
+            ax = 0.0 * dg
+            if ti.static(not (from_zero and it == 0)):
+                if dg > 0.0:
+                    ax = _apply_row0(a0, x, I)
+            t[I] = _jacobi_update(x[I], b[I], ax, dg, omega, from_zero and it == 0)
         ti.loop_config(serialize=serial)
         for k in range(n):
             I = act[k]
@@ -282,13 +293,11 @@ def _smoothc(ac: ti.template(), x: ti.template(), t: ti.template(), b: ti.templa
         for i, j, k in ti.ndrange(table[4 * lvl + 1], table[4 * lvl + 2], table[4 * lvl + 3]):
             c = _flat(table, lvl, i, j, k)
             dg = ac[c][0]
-            v = 0.0 * dg
-            if dg > 0.0:
-                if ti.static(from_zero and it == 0):
-                    v = omega * b[c] / dg
-                else:
-                    v = x[c] + omega * (b[c] - _apply_rowc(ac, x, table, lvl, i, j, k)) / dg
-            t[c] = v
+            ax = 0.0 * dg
+            if ti.static(not (from_zero and it == 0)):
+                if dg > 0.0:
+                    ax = _apply_rowc(ac, x, table, lvl, i, j, k)
+            t[c] = _jacobi_update(x[c], b[c], ax, dg, omega, from_zero and it == 0)
         ti.loop_config(serialize=serial)
         for i, j, k in ti.ndrange(table[4 * lvl + 1], table[4 * lvl + 2], table[4 * lvl + 3]):
             c = _flat(table, lvl, i, j, k)

@@ -168,9 +168,9 @@ def test_index_list_is_the_marked_indices_in_order(rng):
     assert np.array_equal(act.to_numpy()[:n], want)
 
 
-def _column(precond):
+def _column(precond, depth=0.73):
     grid = vp.MacGrid((6, 6, 16), 0.05)
-    layer(grid, 0.73)
+    layer(grid, depth)
     solver = vp.StressSolver(grid, MODELS["newtonian"], RHO,
                              vp.SolverOptions(tol=1e-8, preconditioner=precond))
     return grid, solver
@@ -242,3 +242,29 @@ def test_parallel_kernels_give_the_serial_solve(precond):
     assert abs(out[0][0] - out[1][0]) <= 2
     scale = np.abs(out[0][1]).max()
     assert np.abs(out[1][1] - out[0][1]).max() <= 1e-9 * scale
+
+
+def test_multigrid_is_the_same_map_whatever_its_work_arrays_held(rng):
+    """The V-cycle writes its level-0 arrays on the listed cells only; what they held
+    before (an earlier list, a reused allocation, even NaN) must not change P r: it reads
+    them off the list only where a coupling or a coarse diagonal is 0."""
+    from helpers import random_stress
+    grid, solver = _column("multigrid", depth=0.27)   # cells far above it are off the list
+    dt = 0.01
+    solver.set_ustar(0.0, 0.0, -G * dt)
+    solver.solve(dt)
+    assert solver.n_act < np.prod(grid.storage) // 2
+    pre = solver.precond
+    x = random_stress(grid, rng)
+
+    def apply():
+        pre.prepare(solver, dt / RHO)
+        pre.setup(solver)
+        solver.cg.r.from_numpy(x)
+        pre.apply(solver.cg.r, solver.cg.z)
+        return solver.cg.z.to_numpy()
+
+    clean = apply()
+    for a in (pre.x0, pre.t0, pre.b0):
+        a.from_numpy(np.full(a.shape, np.nan))   # (0 * NaN is NaN: nothing stale may be read)
+    assert np.array_equal(apply(), clean)
