@@ -4,33 +4,43 @@ and the extrapolation of face velocities into the air (METHOD.md sections 2 and 
 ``phi`` lives at cell centres of a window (padded like every grid array), in m, < 0 in the
 liquid.
 
-1. Near the particles, one of three rules (:data:`PHI_RULES`):
+1. Near the particles, one of three rules (:data:`PHI_RULES`). The particles stand for
+   the sub-cubes of side s = h/k of the seeding lattice (:func:`particles.seed`), so a flat
+   lattice's surface is s/2 beyond its outermost row, and every rule puts it there:
 
-   * ``nearest`` (the paper's): phi = distance to the nearest particle centre minus r. Each
-     particle writes it into the 4^3 cells around it (an atomic min: thread order does not
-     matter).
-   * ``averaged`` (the default, after Zhu & Bridson 2005): phi = |x - xbar| - rbar, xbar the
+   * ``nearest`` (the paper's): phi = distance to the nearest particle centre minus r = s/2.
+     Each particle writes it into the 4^3 cells around it (an atomic min: thread order does
+     not matter). In the air that is a distance; in the liquid it is not (about -r all
+     through a lattice), so the liquid cells next to the air take their depth from the air
+     cells' distances (:func:`redistance`, ``from_air``).
+   * ``averaged`` (the default, after Zhu & Bridson 2005): v = |x - xbar| - rbar, xbar the
      (1 - s^2)^3-weighted mean of the particles within 2h of the point, particles mirrored
-     across the box walls; rbar is calibrated so a flat lattice surface's zero crossing sits
-     where the nearest rule puts it (:func:`calibrate_rbar`); its fractions sum 0.1 h lower
-     (not yet calibrated on that).
+     across the box walls. v is not a distance either (it flattens to -rbar inside and its
+     slope at the surface is about 0.6), so it is mapped to one: phi is the height z at
+     which a flat lattice surface gives v (:class:`AveragedRule`: rbar puts the zero there,
+     a table of the flat profile from -h to 2h - s is inverted). A flat layer's fractions
+     then sum to the particles' volume at any height (to 2e-4 h).
    * ``closed``: the minimum of the two.
+
+   Curved and edged surfaces are rounded a little by the kernel (a ball of 6 cells' radius
+   lost 2 %, a box's edges about 1 %); the Simulation calibrates one offset on the seeded
+   particles so the first fractions hold their volume (Simulation.surface_offset).
 
    Why the default is not the paper's: PIC particles clump into streaks, the nearest rule
    opens gaps between them and the fluid volume sum W h^3 drifts. Measured on the paper's
    Newtonian slump to t = 0.8 s: at 16 cells, -31 % (nearest), -7.3 % (closed), -3.9 %
    (averaged); at the paper's 50 cells, averaged: -1.1 %. (At 50 cells and t = 0.2 s the
-   nearest rule had lost 5.4 %, and 2.8 % even with r = h/2.)
+   nearest rule had lost 5.4 %, and 2.8 % even with r = h/2; measured before issue 12.)
 2. A cell whose six neighbours are all liquid is liquid (a hole between particles smaller
    than a cell is not a surface).
 3. Everything else, deep liquid and far air, comes from a fast-sweeping solve of
    ``|grad phi| = 1`` (Zhao 2005: Godunov upwind update, Gauss-Seidel in the 8 axis
-   orderings), with the cells next to the interface frozen: air cells with an exact
-   particle distance and liquid cells that touch air. Distances are capped at ``cap``.
+   orderings), with the cells next to the interface frozen: air cells with a particle
+   distance and liquid cells that touch air. Distances are capped at ``cap``.
 
-Fractions: the paper's rule ``W = clamp(1/2 - phi/h, 0, 1)`` at the cell centre, or the
-finer ``supersample`` rule: the same rule on each of s^3 sub-cells with phi interpolated
-trilinearly (an option worth measuring, after Batty & Bridson 2008).
+Fractions: the paper's rule ``W = clamp(1/2 - (phi - offset)/h, 0, 1)`` at the cell centre,
+or the finer ``supersample`` rule: the same rule on each of s^3 sub-cells with phi
+interpolated trilinearly (an option worth measuring, after Batty & Bridson 2008).
 
 Extrapolation: ``grad u . grad phi = 0`` solved by layers. Layer l takes every face next to
 a face known after layer l-1 and sets it to the upwind average of its known neighbours,
@@ -144,10 +154,29 @@ def _average(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarr
 
 @ti.kernel
 def _average_phi(ksum: ti.types.ndarray(), kx: ti.types.ndarray(), phi: ti.types.ndarray(),
-                 rbar: float, cap: float):
+                 rbar: float, cap: float, table: ti.types.ndarray(), z0: float, dz: float):
+    m = table.shape[0]
     for I in ti.grouped(phi):
         k = ksum[I]
-        phi[I] = ti.select(k > 0.0, (kx[I] / ti.max(k, 1e-300)).norm() - rbar, cap)
+        v = cap
+        if k > 0.0:
+            v = (kx[I] / ti.max(k, 1e-300)).norm() - rbar
+            # the height z whose flat-surface value P(z) is v (P increases); beyond the
+            # table: air far out (left to the sweep) or liquid deeper than -z0
+            if v >= table[m - 1]:
+                v = cap
+            elif v <= table[0]:
+                v = z0
+            else:
+                lo, hi = 0, m - 1
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    if table[mid] <= v:
+                        lo = mid
+                    else:
+                        hi = mid
+                v = z0 + (lo + (v - table[lo]) / (table[hi] - table[lo])) * dz
+        phi[I] = v
 
 
 @ti.kernel
@@ -156,30 +185,48 @@ def _min_into(a: ti.types.ndarray(), out: ti.types.ndarray()):
         out[I] = ti.min(out[I], a[I])
 
 
-def phi_averaged(x, phi, ksum, kx, origin, h, radius, rbar, cap, walls, mirror, box,
-                 r_nearest=None, deterministic=True):
-    """Step 1, ``averaged`` rule (Zhu & Bridson 2005): ``phi = |x - xbar| - rbar``, xbar the
-    (1 - s^2)^3-weighted mean of the particles within ``radius`` of the cell centre; ``rbar``
-    is calibrated so a flat lattice surface sits where the nearest rule puts it
-    (:func:`calibrate_rbar`). With ``r_nearest`` (the ``closed`` rule) phi is the minimum of
-    that and the nearest-particle rule with radius r_nearest. ``mirror``: 1 on the window
+def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_nearest=None,
+                 deterministic=True):
+    """Step 1, ``averaged`` rule (Zhu & Bridson 2005): ``|x - xbar| - rbar``, xbar the
+    (1 - s^2)^3-weighted mean of the particles within ``rule.radius`` of the cell centre,
+    and in the air turned into a distance by the flat surface's profile (``rule``, an
+    :class:`AveragedRule`): a value v > 0 becomes the height z above a flat lattice surface
+    at which the rule gives v. With ``r_nearest`` (the ``closed`` rule) phi is the minimum
+    of that and the nearest-particle rule with radius r_nearest. ``mirror``: 1 on the window
     sides that are box walls (particles are mirrored there: a wall is not a surface);
     ``box``: the box size (m); ``ksum`` and ``kx`` are scratch. ``deterministic`` sums in
     particle order (bit-reproducible), else with atomics (GPU)."""
     ksum.fill(0)
     kx.fill(0)
-    _average(x, ksum, kx, origin, h, radius, walls, mirror, box, bool(deterministic))
+    _average(x, ksum, kx, origin, h, rule.radius, walls, mirror, box, bool(deterministic))
     if r_nearest is None:
-        _average_phi(ksum, kx, phi, rbar, cap)
+        _average_phi(ksum, kx, phi, rule.rbar, cap, rule.table, rule.z0, rule.dz)
     else:
         phi_from_particles(x, phi, origin, h, r_nearest, cap, walls)
-        _average_phi(ksum, kx, ksum, rbar, cap)
+        _average_phi(ksum, kx, ksum, rule.rbar, cap, rule.table, rule.z0, rule.dz)
         _min_into(ksum, phi)
+
+
+@ti.func
+def _eikonal(a, b, c, h):
+    """Godunov update of |grad phi| = 1 from the upwind neighbour distances a, b, c."""
+    lo = ti.min(a, ti.min(b, c))
+    hi = ti.max(a, ti.max(b, c))
+    mid = a + b + c - lo - hi
+    x = lo + h
+    if x > mid:
+        x = 0.5 * (lo + mid + ti.sqrt(ti.max(2.0 * h * h - (lo - mid) ** 2, 0.0)))
+        if x > hi:
+            s = lo + mid + hi
+            disc = s * s - 3.0 * (lo * lo + mid * mid + hi * hi - h * h)
+            x = (s + ti.sqrt(ti.max(disc, 0.0))) / 3.0
+    return x
 
 
 @ti.kernel
 def _close_and_classify(phi: ti.types.ndarray(), tmp: ti.types.ndarray(),
-                        flag: ti.types.ndarray(), cap: float, h: float, walls: ops.walls_t):
+                        flag: ti.types.ndarray(), cap: float, h: float, walls: ops.walls_t,
+                        from_air: ti.template()):
     n = ops._sizes(phi)
     # step 2: fill holes (written to tmp, so the rule reads the particle phi only)
     for I in ti.grouped(ti.ndrange(n[0], n[1], n[2])):
@@ -200,13 +247,20 @@ def _close_and_classify(phi: ti.types.ndarray(), tmp: ti.types.ndarray(),
         v = tmp[I + PAD]
         liquid = v <= 0.0
         touches = False
+        # a liquid cell next to the air: its depth from the air neighbours' depths -phi, per
+        # axis the least (the neighbour nearest the surface), by the sweep's Godunov update
+        u = ti.Vector([cap, cap, cap])
         for d in ti.static(range(3)):
             for s in ti.static((-1, 1)):
                 L = I + s * ti.Vector.unit(3, d, ti.i32)
                 out = L[d] < 0 or L[d] > n[d] - 1
                 if walls[2 * d] == PERIODIC or not out:
-                    if (_cell(tmp, L, n, walls) <= 0.0) != liquid:
+                    w = _cell(tmp, L, n, walls)
+                    if (w <= 0.0) != liquid:
                         touches = True
+                        if ti.static(from_air):
+                            if liquid and w <= h:
+                                u[d] = ti.min(u[d], -w)
         f = AIR_FREE
         if liquid:
             f = LIQUID_FREE
@@ -215,25 +269,12 @@ def _close_and_classify(phi: ti.types.ndarray(), tmp: ti.types.ndarray(),
         elif v < cap:
             f = AIR_FROZEN
         flag[I + PAD] = f
+        if ti.static(from_air):
+            if liquid and ti.min(u[0], ti.min(u[1], u[2])) < cap:
+                v = -ti.max(_eikonal(u[0], u[1], u[2], h), 0.0)
         if f == LIQUID_FREE:
             v = -cap
         phi[I + PAD] = v
-
-
-@ti.func
-def _eikonal(a, b, c, h):
-    """Godunov update of |grad phi| = 1 from the upwind neighbour distances a, b, c."""
-    lo = ti.min(a, ti.min(b, c))
-    hi = ti.max(a, ti.max(b, c))
-    mid = a + b + c - lo - hi
-    x = lo + h
-    if x > mid:
-        x = 0.5 * (lo + mid + ti.sqrt(ti.max(2.0 * h * h - (lo - mid) ** 2, 0.0)))
-        if x > hi:
-            s = lo + mid + hi
-            disc = s * s - 3.0 * (lo * lo + mid * mid + hi * hi - h * h)
-            x = (s + ti.sqrt(ti.max(disc, 0.0))) / 3.0
-    return x
 
 
 @ti.func
@@ -307,12 +348,17 @@ def sweep(phi, flag, h, cap, walls, rounds=1, parallel=False):
                 _sweep_plane(phi, flag, h, cap, walls, o, plane)
 
 
-def redistance(phi, tmp, flag, h, cap, walls, rounds=1, parallel=None):
-    """Steps 2 and 3 on a phi holding step 1's particle distances. ``parallel``: the
-    hyperplane sweeps (see :func:`sweep`); default: on a GPU."""
+def redistance(phi, tmp, flag, h, cap, walls, rounds=1, parallel=None, from_air=False):
+    """Steps 2 and 3 on a phi holding step 1's particle values. ``parallel``: the
+    hyperplane sweeps (see :func:`sweep`); default: on a GPU. The cells next to the surface
+    keep step 1's values, so these must be distances there. ``from_air`` (the nearest rule,
+    whose liquid values are not: inside a lattice the nearest-particle distance is about -r
+    everywhere): a liquid cell next to the air takes instead the depth the sweep's Godunov
+    update gives from the depths ``-phi`` of its air neighbours (per axis the one nearer
+    the surface; exact for a plane of any orientation), ignoring any 1 h or more away."""
     if parallel is None:
         parallel = backend.current()["device"] not in ("x64", "arm64")
-    _close_and_classify(phi, tmp, flag, cap, h, walls)
+    _close_and_classify(phi, tmp, flag, cap, h, walls, bool(from_air))
     sweep(phi, flag, h, cap, walls, rounds, parallel)
 
 
@@ -329,17 +375,24 @@ def _in_window(L, n):
 
 
 @ti.kernel
-def fractions_paper(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: float):
+def _fractions_paper(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: float,
+                     offset: float):
     n = ops._sizes(phi)
     for I in ti.grouped(wc):
         L = I - PAD
         inside = _in_window(L, n)
-        wc[I] = ti.select(inside, ti.math.clamp(0.5 - phi[I] / h, 0.0, 1.0), 0.0)
+        wc[I] = ti.select(inside, ti.math.clamp(0.5 - (phi[I] - offset) / h, 0.0, 1.0), 0.0)
+
+
+def fractions_paper(phi, wc, h, offset=0.0):
+    """The paper's rule ``W = clamp(1/2 - (phi - offset)/h, 0, 1)`` at each cell centre;
+    ``offset`` (m) moves the surface outwards (see Simulation.surface_offset)."""
+    _fractions_paper(phi, wc, h, float(offset))
 
 
 @ti.kernel
-def fractions_supersample(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: float,
-                          s: ti.i32, walls: ops.walls_t):
+def _fractions_supersample(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: float,
+                           s: ti.i32, walls: ops.walls_t, offset: float):
     n = ops._sizes(phi)
     for I in ti.grouped(wc):
         L = I - PAD
@@ -357,9 +410,15 @@ def fractions_supersample(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: fl
                     wgt = (f[0] if p else 1.0 - f[0]) * (f[1] if q else 1.0 - f[1]) * \
                           (f[2] if t else 1.0 - f[2])
                     val += wgt * _cell(phi, base + ti.Vector([p, q, t]), n, walls)
-                w += ti.math.clamp(0.5 - val / hs, 0.0, 1.0)
+                w += ti.math.clamp(0.5 - (val - offset) / hs, 0.0, 1.0)
             w /= s * s * s
         wc[I] = w
+
+
+def fractions_supersample(phi, wc, h, s, walls, offset=0.0):
+    """The paper's rule on each of s^3 sub-cells, phi interpolated trilinearly (``offset``
+    as in :func:`fractions_paper`)."""
+    _fractions_supersample(phi, wc, h, int(s), walls, float(offset))
 
 
 # ---------------------------------------------------------------------------------------
@@ -373,9 +432,11 @@ def _face_phi(phi: ti.template(), L, c: ti.template(), n, walls):
 
 @ti.kernel
 def _extrapolate_layer(vel: ti.types.ndarray(), tag: ti.types.ndarray(),
-                       phi: ti.types.ndarray(), layer: ti.i32, walls: ops.walls_t) -> ti.i32:
+                       phi: ti.types.ndarray(), layer: ti.i32, walls: ops.walls_t,
+                       wc: ti.types.ndarray(), open_walls: ops.walls_t) -> ti.i32:
     """Faces with tag 0 next to faces with 0 < tag <= layer get the upwind average and tag
-    layer + 1. Returns how many faces were set."""
+    layer + 1 (wall-normal faces too on the sides with ``open_walls`` 1, where the cell
+    inside holds no fluid, ``wc`` = 0). Returns how many faces were set."""
     n = ops._sizes(phi)
     count = 0
     for I in ti.grouped(ti.ndrange(n[0] + 1, n[1] + 1, n[2] + 1)):
@@ -386,6 +447,11 @@ def _extrapolate_layer(vel: ti.types.ndarray(), tag: ti.types.ndarray(),
                     if I[d] > n[d] - 1:
                         valid = False
             wall = walls[2 * c] != PERIODIC and (I[c] == 0 or I[c] == n[c])
+            if wall:
+                side = ti.select(I[c] == 0, 2 * c, 2 * c + 1)
+                inner = I - ti.select(I[c] == 0, 0, 1) * ti.Vector.unit(3, c, ti.i32)
+                if open_walls[side] == 1 and wc[inner + PAD] == 0.0:
+                    wall = False
             dup = walls[2 * c] == PERIODIC and I[c] == n[c]
             if valid and not wall and not dup and tag[I + PAD][c] == 0:
                 pf = _face_phi(phi, I, c, n, walls)
@@ -425,26 +491,70 @@ def tag_from_weights(w: ti.types.ndarray(), tag: ti.types.ndarray(), vel: ti.typ
             vel[I][c] = ti.select(known, vel[I][c], 0.0)
 
 
-def extrapolate(vel, tag, phi, layers, walls):
+def extrapolate(vel, tag, phi, layers, walls, wc, open_walls):
     """Extend the faces with tag 1 by ``layers`` layers; the rest of the air is 0; then the
-    ghost faces are filled from the walls."""
+    ghost faces are filled from the walls.
+
+    ``open_walls`` (1 per side, a 6-vector): the sides whose wall-normal faces take the
+    extrapolated velocity where the cell inside holds no fluid (``wc`` = 0: air touches the
+    wall there). The solve never reads them (they are not unknowns, and u* is 0 there);
+    the advection does: a particle falling towards a wall through air then moves as the
+    fluid does, instead of being slowed by a 0 it has not reached, and its velocity and
+    displacement agree (the landing step's energy; the advection stops it at the wall).
+    Symmetry planes stay 0: the mirrored fluid cancels the normal velocity there."""
     for layer in range(1, layers + 1):
-        if _extrapolate_layer(vel, tag, phi, layer, walls) == 0:
+        if _extrapolate_layer(vel, tag, phi, layer, walls, wc, open_walls) == 0:
             break
     ops.fill_face_ghosts(vel, walls)
 
 
-def calibrate_rbar(h: float, per_axis: int, radius: float, r: float) -> float:
-    """rbar for :func:`phi_averaged`: the value that puts the surface of a flat half-space of
-    lattice particles (``per_axis`` per cell edge, outermost layer half a spacing below a cell
-    face) at distance ``r`` beyond the outermost layer, as the nearest-particle rule does."""
+def flat_profile(h: float, per_axis: int, radius: float, z) -> np.ndarray:
+    """|x - xbar| of the averaged rule (kernel ``radius``) at heights ``z`` (m, an array)
+    above a flat half-space of lattice particles (``per_axis`` per cell edge, spacing
+    s = h/per_axis), measured from the lattice's surface, s/2 beyond its outermost row, at
+    a cell centre's lateral place on the lattice (on a column for odd per_axis, between
+    columns for even)."""
     s = h / per_axis
+    lat = 0.0 if per_axis % 2 else 0.5 * s
     m = int(np.ceil(radius / s)) + 2
     g = np.arange(-m, m + 1) * s
     X, Y, Z = np.meshgrid(g, g, -0.5 * s - np.arange(m + 2) * s, indexing="ij")
     P = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
-    x = np.array([0.0, 0.0, -0.5 * s + r])
-    d2 = ((P - x) ** 2).sum(axis=1) / radius ** 2
-    k = np.maximum(0.0, 1.0 - d2) ** 3
-    xbar = (k[:, None] * P).sum(axis=0) / k.sum()
-    return float(np.linalg.norm(x - xbar))
+    out = []
+    for zz in np.atleast_1d(np.asarray(z, dtype=float)):
+        q = np.array([lat, lat, zz])
+        k = np.maximum(0.0, 1.0 - ((P - q) ** 2).sum(axis=1) / radius ** 2) ** 3
+        xbar = (k[:, None] * P).sum(axis=0) / k.sum()
+        out.append(float(np.linalg.norm(q - xbar)))
+    return np.array(out)
+
+
+class AveragedRule:
+    """The averaged rule's constants at cell size ``h`` with ``per_axis^3`` particles per
+    cell and kernel ``radius`` (m): ``rbar`` puts a flat lattice surface's zero crossing
+    where the particles' volume ends, s/2 beyond the outermost row; ``table`` holds the
+    rule's values ``P(z_i) = flat_profile(z_i) - rbar`` at ``z_i = z0 + i dz`` from
+    ``z0 = -h`` to ``radius - s`` (it increases: checked here), which :func:`phi_averaged`
+    inverts, so that near the surface phi is the distance a flat layer would have and the
+    fractions of a flat layer sum to the particles' volume."""
+
+    PER_CELL = 32     # samples per h; z = 0 is one of them
+
+    def __init__(self, h: float, per_axis: int, radius: float):
+        s = h / per_axis
+        if not radius > 1.5 * s:
+            raise ValueError(f"the averaged rule's radius {radius!r} m must exceed 1.5 "
+                             f"particle spacings ({1.5 * s:g} m)")
+        self.h, self.per_axis, self.radius = float(h), int(per_axis), float(radius)
+        self.rbar = float(flat_profile(h, per_axis, radius, [0.0])[0])
+        self.z0 = -float(h)
+        self.dz = h / self.PER_CELL
+        samples = self.PER_CELL + int(np.floor((radius - s) / self.dz)) + 1
+        z = self.z0 + np.arange(samples) * self.dz
+        values = flat_profile(h, per_axis, radius, z) - self.rbar
+        if np.any(np.diff(values) <= 0):
+            raise ValueError("the averaged rule's flat profile does not increase (radius "
+                             f"{radius!r} m too small for {per_axis} particles per cell edge)")
+        self.values = values
+        self.table = ti.ndarray(backend.real(), samples)
+        self.table.from_numpy(values.astype(backend.numpy_real()))

@@ -6,9 +6,10 @@ The grid side of each transfer is a *window*: a MacGrid covering the fluid with 
 whose cell (0, 0, 0) sits at ``origin`` (m) in the box. Kernels take the origin, so the cost
 follows the fluid, not the box.
 
-* :func:`seed` places ``k^3`` particles per cell on a regular lattice and keeps those whose
-  ball of radius ``r = h/4`` lies inside the shape (the box walls do not count as the fluid's
-  boundary), so a cone is a cone and not a staircase.
+* :func:`seed` places ``k^3`` particles per cell on a regular lattice (the centres of the
+  sub-cubes of side ``s = h/k``) and keeps those inside the shape, so the particles hold the
+  shape's volume (the midpoint rule) and a cone is a cone and not a staircase; the surface
+  lies ``r = s/2`` beyond the outermost row (:func:`particle_radius`).
 * ``grid_to_particles``: trilinear (isoparametric hexahedron) interpolation of the face
   velocities, ghosts included, so walls act through their ghost rules; for APIC also each
   particle's affine matrix ``C`` (below).
@@ -41,45 +42,28 @@ from . import operators as ops
 
 TRANSFERS = ("pic", "apic")
 
-# the 26 directions of the 3x3x3 neighbourhood, as unit vectors: the ball test of seeding
-_DIRS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
-                  if (a, b, c) != (0, 0, 0)], dtype=float)
-_DIRS /= np.linalg.norm(_DIRS, axis=1)[:, None]
-
-
-def seed(shape, h: float, box, walls, per_axis: int = 3, radius: "float | None" = None):
-    """Lattice positions (N, 3) (m) inside ``shape``: ``per_axis^3`` candidates per cell, kept
-    where the ball of ``radius`` (default h/4) around them is inside the shape, tested at the
-    centre and 26 points of its surface; points of the ball beyond a non-periodic wall are
-    moved onto the wall first (a wall is not a fluid boundary)."""
-    r = 0.25 * h if radius is None else float(radius)
+def seed(shape, h: float, box, walls=None, per_axis: int = 3):
+    """Lattice positions (N, 3) (m) inside ``shape``: ``per_axis^3`` candidates per cell, at
+    the centres of the sub-cubes of side ``s = h / per_axis`` that tile the box, kept where
+    the centre is inside the shape (``sdf <= 0``). Each particle stands for its sub-cube, so
+    ``N s^3`` is the midpoint rule for the shape's volume inside the box: exact for a box
+    whose faces lie on the sub-cube lattice, and within 0.05 % for the paper's cone and
+    sphere at 50 cells (0.5 % at 25). The surface is half a spacing, ``s/2``, beyond the
+    outermost lattice row (:func:`particle_radius`). A shape crossing a symmetry plane is
+    cut by it (the box walls are not the fluid's boundary); ``walls`` is not needed and is
+    accepted for callers that pass it."""
+    del walls
     box = np.asarray(box, dtype=float)
+    k = int(per_axis)
+    if k < 1:
+        raise ValueError(f"per_axis must be >= 1, got {per_axis!r}")
     lo, hi = shape.bounds()
     n = np.rint(box / h).astype(int)
     i0 = np.clip(np.floor(lo / h).astype(int) - 1, 0, n)
     i1 = np.clip(np.ceil(hi / h).astype(int) + 1, 0, n)
-    axes = [(np.arange(i0[d] * per_axis, i1[d] * per_axis) + 0.5) * (h / per_axis)
-            for d in range(3)]
+    axes = [(np.arange(i0[d] * k, i1[d] * k) + 0.5) * (h / k) for d in range(3)]
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    keep = shape.sdf(pts) <= -r
-    near_wall = np.zeros(len(pts), dtype=bool)
-    lo_box, hi_box = np.zeros(3), box.copy()
-    for d in range(3):
-        if not walls.periodic(d):
-            near_wall |= (pts[:, d] < r) | (pts[:, d] > box[d] - r)
-    cand = np.where(~keep & near_wall & (shape.sdf(pts) <= 0))[0]
-    if len(cand):
-        p = pts[cand]
-        ok = np.ones(len(cand), dtype=bool)
-        tol = 1e-9 * h
-        for e in _DIRS:
-            y = p + r * e
-            for d in range(3):
-                if not walls.periodic(d):
-                    y[:, d] = np.clip(y[:, d], lo_box[d], hi_box[d])
-            ok &= shape.sdf(y) <= tol
-        keep[cand[ok]] = True
-    return pts[keep]
+    return pts[shape.sdf(pts) <= 0.0]
 
 
 # ---------------------------------------------------------------------------------------
@@ -151,20 +135,47 @@ def grid_to_particles(x, v, vel, origin, inv_h, C=None):
     _g2p(x, v, v if C is None else C, vel, origin, inv_h, C is not None)
 
 
+@ti.func
+def _stopped_by(x, box, walls, eps):
+    """Per axis: -1 if x is beyond the low wall (within eps), +1 beyond the high one."""
+    hit = ti.Vector([0, 0, 0])
+    for d in ti.static(range(3)):
+        if walls[2 * d] != PERIODIC:
+            if x[d] < eps:
+                hit[d] = -1
+            elif x[d] > box[d] - eps:
+                hit[d] = 1
+    return hit
+
+
 @ti.kernel
-def advect(x: ti.types.ndarray(), vel: ti.types.ndarray(), origin: vec3, inv_h: float,
-           dt: float, substeps: ti.i32, box: vec3, walls: ops.walls_t, eps: float):
+def advect(x: ti.types.ndarray(), v: ti.types.ndarray(), vel: ti.types.ndarray(),
+           origin: vec3, inv_h: float, dt: float, substeps: ti.i32, box: vec3,
+           walls: ops.walls_t, eps: float):
     """Move particles through the frozen grid velocity by midpoint RK2, ``substeps`` steps of
-    dt/substeps, each kept inside the walls."""
+    dt/substeps, each kept inside the walls. A particle the walls stopped (its path left the
+    box) loses the component of its velocity ``v`` into that wall: an inelastic impact, so
+    that its velocity agrees with how far it moved (no kinetic energy beyond gravity's work
+    on its displacement)."""
     ds = dt / substeps
     for p in range(x.shape[0]):
         xp = x[p]
+        hit = ti.Vector([0, 0, 0])
         for _ in range(substeps):
             k1 = _velocity(vel, xp - origin, inv_h)
-            xm = _keep_inside(xp + 0.5 * ds * k1, box, walls, eps)
+            ym = xp + 0.5 * ds * k1
+            hit += _stopped_by(ym, box, walls, eps)
+            xm = _keep_inside(ym, box, walls, eps)
             k2 = _velocity(vel, xm - origin, inv_h)
-            xp = _keep_inside(xp + ds * k2, box, walls, eps)
+            y = xp + ds * k2
+            hit += _stopped_by(y, box, walls, eps)
+            xp = _keep_inside(y, box, walls, eps)
         x[p] = xp
+        vp = v[p]
+        for d in ti.static(range(3)):
+            if (hit[d] < 0 and vp[d] < 0.0) or (hit[d] > 0 and vp[d] > 0.0):
+                vp[d] = 0.0
+        v[p] = vp
 
 
 @ti.func
@@ -261,6 +272,10 @@ def speed_max(v: ti.types.ndarray()) -> float:
     return m
 
 
-def particle_radius(h: float) -> float:
-    """r = h/4 (the paper's)."""
-    return 0.25 * h
+def particle_radius(h: float, per_axis: int = 3) -> float:
+    """r = s/2 = h / (2 per_axis), half the seeding lattice's spacing: where the surface of a
+    lattice of particles lies beyond its outermost row, so that the fluid fractions hold the
+    particles' volume N s^3 (h/6 for the default 27 particles per cell; the paper's h/4 goes
+    with its seeding, which keeps a particle only when its ball of h/4 is inside the shape
+    and so starts the fluid 3-6 % light)."""
+    return 0.5 * h / per_axis

@@ -7,6 +7,8 @@ inputs give bit-identical results on the CPU however the threads are scheduled.
 
 import taichi as ti
 
+from .layout import PAD
+
 
 @ti.func
 def sum_rows(rows: ti.template()):
@@ -70,6 +72,19 @@ def max_abs(a: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
             total = ti.max(total, rows[i, j])
     return total
 
+
+
+@ti.kernel
+def sum_cells(a: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
+    """The sum of a padded cell array over the grid's cells (not its ghosts or padding)."""
+    for i, j in ti.ndrange(a.shape[0], a.shape[1]):
+        s = 0.0
+        inside = PAD <= i < a.shape[0] - PAD - 1 and PAD <= j < a.shape[1] - PAD - 1
+        if inside:
+            for k in range(PAD, a.shape[2] - PAD - 1):
+                s += a[i, j, k]
+        rows[i, j] = s
+    return sum_rows(rows)
 
 
 @ti.kernel

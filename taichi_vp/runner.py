@@ -162,6 +162,8 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     summary["fluid_volume_final_m3"] = row["fluid_volume_m3"]
     summary["volume_drift"] = row["fluid_volume_m3"] / sim.volume_initial - 1.0
     summary["shape_volume_m3"] = scene.shape.volume * 1.0
+    summary["surface_offset_m"] = sim.surface_offset
+    summary["volume_correction"] = scene.volume_correction
     summary["max_speed_final_m_s"] = row["max_speed_m_s"]
     summary["kinetic_energy_final_J"] = row["kinetic_energy_J"]
     summary["frames"] = frame + 1
@@ -310,6 +312,9 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
                    help="surface from the particles (nearest: the paper's rule)")
     p.add_argument("--transfer", choices=TRANSFERS, default="pic",
                    help="particle-grid transfer (default pic, the paper's)")
+    p.add_argument("--volume-correction", type=float, default=0.5, metavar="BETA",
+                   help="share of the fluid volume's error corrected per step, 0 to 1 "
+                        "(default 0.5; 0 is off: docs/volume.md)")
     p.set_defaults(default_res=default_res)
     p.add_argument("--quiet", action="store_true", help="no progress bar or frame lines")
     p.add_argument("--no-surfaces", action="store_true",
@@ -343,6 +348,7 @@ def common_overrides(args) -> dict:
     from .simulation import scene_solver
 
     return dict(cfl=args.cfl, phi_rule=args.phi_rule, transfer=args.transfer,
+                volume_correction=getattr(args, "volume_correction", 0.5),
                 solver=scene_solver(args.tol))
 
 

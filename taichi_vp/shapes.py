@@ -3,7 +3,7 @@
 Every shape has ``sdf(points)`` for an ``(..., 3)`` array of points, ``bounds()`` (its
 axis-aligned bounding box ``(lo, hi)``) and ``volume`` (exact, m^3). ``a | b`` is the union.
 Distances are exact for Sphere, Box and Cylinder; the cone frustum's is exact outside and a
-lower bound of the depth inside (what the seeding test needs).
+lower bound of the depth inside (the seeding reads only the sign).
 """
 
 from __future__ import annotations

@@ -62,6 +62,7 @@ _DEFAULTS = dict(
     fraction_rule="paper",    # or "supersample"
     phi_rule="averaged",      # or "closed", "nearest" (the paper's)
     supersample=2,            # sub-cells per axis of the supersample rule
+    volume_correction=0.5,    # share of the fluid volume's error corrected per step (0: off)
     solver=None,              # SolverOptions (default tol 1e-4, max_cg 300, "ignore")
     name="scene",
 )
@@ -74,7 +75,8 @@ class Scene:
     (``{side: kind}``, sides ``x- x+ y- y+ z- z+``, kinds ``free_slip``, ``no_slip``,
     ``periodic``, ``symmetry``; unnamed sides are free-slip), ``gravity``, ``t_end``,
     ``frame_dt``, ``cfl``, ``substeps``, ``particles_per_axis``, ``transfer``,
-    ``fraction_rule``, ``supersample``, ``phi_rule``, ``solver``, ``name``.
+    ``fraction_rule``, ``supersample``, ``phi_rule``, ``volume_correction``, ``solver``,
+    ``name``.
 
     A shape may cross a symmetry plane (its mirror image is the rest of the fluid) but no
     other wall. Every parameter is checked here; a wrong one raises :class:`SceneError`."""
@@ -145,6 +147,12 @@ class Scene:
             raise SceneError(f"phi_rule must be one of {ls.PHI_RULES}, got {p['phi_rule']!r}")
         self.phi_rule = p["phi_rule"]
         self.supersample = _count("supersample", p["supersample"], 1, 8)
+        vc = p["volume_correction"]
+        if not (isinstance(vc, (int, float)) and not isinstance(vc, bool)
+                and math.isfinite(vc) and 0.0 <= vc <= 1.0):
+            raise SceneError(f"volume_correction must be a number in [0, 1] (the share of "
+                             f"the volume error corrected per step; 0 is off), got {vc!r}")
+        self.volume_correction = float(vc)
         opts = p["solver"]
         if opts is None:
             opts = scene_solver()
@@ -258,6 +266,7 @@ class StepInfo:
     residual: float
     message: str
     window: tuple
+    divergence: float = 0.0   # the step's divergence target (1/s): the volume correction
 
 
 @dataclass
@@ -275,6 +284,7 @@ class _Window:
     u_adv: object         # the advected (P2G) velocity on faces, extrapolated
     u_mid: object         # the mean velocity the particles move through
     mirror: object        # 1 on the window sides that are box walls
+    open_walls: object    # 1 on the sides whose wall faces take extrapolated air velocity
 
     def origin(self, h):
         return ti.Vector([float(self.lo[d] * h) for d in range(3)])
@@ -307,18 +317,17 @@ class Simulation:
         self.scene = sc = scene
         self.h = sc.h
         self.inv_h = 1.0 / sc.h
-        self.radius = pt.particle_radius(sc.h)
+        self.radius = pt.particle_radius(sc.h, sc.particles_per_axis)
         self.layers = max(3, math.ceil(sc.cfl) + 2)
         self.margin = self.layers + 2
         self.cap = (self.layers + 3) * sc.h
         self.kernel_radius = 2.0 * sc.h
-        self.rbar = ls.calibrate_rbar(sc.h, sc.particles_per_axis, self.kernel_radius,
-                                      self.radius)
+        self.averaged = ls.AveragedRule(sc.h, sc.particles_per_axis, self.kernel_radius)
         self.walls_vec = ti.Vector(list(sc.walls.kinds), dt=ti.i32)
         self.box_vec = ti.Vector([float(b) for b in sc.box])
         # CPU: sums in particle order (bit-reproducible); GPU: atomics
         self.deterministic = backend.current()["device"] in ("x64", "arm64")
-        seeds = pt.seed(sc.shape, sc.h, sc.box, sc.walls, sc.particles_per_axis, self.radius)
+        seeds = pt.seed(sc.shape, sc.h, sc.box, sc.walls, sc.particles_per_axis)
         if len(seeds) == 0:
             raise SceneError(f"no particle fits inside {sc.shape!r} at h = {sc.h:g} m; "
                              f"raise the resolution")
@@ -339,8 +348,12 @@ class Simulation:
         self.totals = RunTotals()
         self.last = None
         self.win = None
+        # the surface's offset beyond phi's zero level (m), calibrated once on the seeded
+        # particles so the fractions hold their volume (METHOD.md, the volume), then fixed
+        self.surface_offset = 0.0
         self._choose_window()
         self._grid_from_particles()
+        self._calibrate_surface_offset()
         self.volume_initial = self.volume()
         self.shape_volume = sc.shape.volume
 
@@ -395,13 +408,15 @@ class Simulation:
             if not self.scene.walls.periodic(d):
                 mirror[2 * d] = int(lo[d] == 0)
                 mirror[2 * d + 1] = int(hi[d] == N[d])
+        # every side but the symmetry planes (levelset.extrapolate)
+        open_walls = [0 if SIDES[k] in self.scene.symmetry else 1 for k in range(6)]
         solver = StressSolver(grid, self.scene.fluid, self.scene.density, self.scene.solver)
         S, R = grid.storage, grid.real
         return _Window(lo.copy(), n, grid, solver, ti.ndarray(R, S), ti.ndarray(R, S),
                        ti.ndarray(ti.i32, S), ti.Vector.ndarray(3, R, S),
                        ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, ti.i32, S),
                        ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, R, S),
-                       ti.Vector(mirror, dt=ti.i32))
+                       ti.Vector(mirror, dt=ti.i32), ti.Vector(open_walls, dt=ti.i32))
 
     # -- checkpoints ---------------------------------------------------------------------
     def state(self) -> dict:
@@ -455,20 +470,57 @@ class Simulation:
         w, sc = self.win, self.scene
         origin = w.origin(self.h)
         if sc.phi_rule in ("closed", "averaged"):
-            ls.phi_averaged(self.x, w.phi, w.tmp, w.acc, origin, self.h, self.kernel_radius,
-                            self.rbar, self.cap, w.grid.walls_vec, w.mirror, self.box_vec,
+            ls.phi_averaged(self.x, w.phi, w.tmp, w.acc, origin, self.h,
+                            self.averaged, self.cap, w.grid.walls_vec, w.mirror, self.box_vec,
                             self.radius if sc.phi_rule == "closed" else None,
                             self.deterministic)
         else:
             ls.phi_from_particles(self.x, w.phi, origin, self.h, self.radius, self.cap,
                                   w.grid.walls_vec)
-        ls.redistance(w.phi, w.tmp, w.flag, self.h, self.cap, w.grid.walls_vec)
+        ls.redistance(w.phi, w.tmp, w.flag, self.h, self.cap, w.grid.walls_vec,
+                      from_air=sc.phi_rule == "nearest")
+        self._fractions()
+
+    def _fractions(self):
+        w, sc = self.win, self.scene
         if sc.fraction_rule == "paper":
-            ls.fractions_paper(w.phi, w.grid.w_cell, self.h)
+            ls.fractions_paper(w.phi, w.grid.w_cell, self.h, self.surface_offset)
         else:
             ls.fractions_supersample(w.phi, w.grid.w_cell, self.h, sc.supersample,
-                                     w.grid.walls_vec)
+                                     w.grid.walls_vec, self.surface_offset)
         w.grid.rebuild_masks()
+
+    def _calibrate_surface_offset(self):
+        """The offset (m) that makes the first fractions hold the particles' volume
+        N (h/k)^3: bisection on the monotone sum of fractions (to 1e-7 h), within h/2
+        (measured: 0.013 h for the paper's cone, 0.019 h for its sphere, 0.07 h for a block
+        of 4 x 4 x 3 cells, whose edges the averaged rule rounds)."""
+        target = self.count * (self.h / self.scene.particles_per_axis) ** 3
+        w, cells = self.win, self.h ** 3
+
+        def volume(offset):
+            self.surface_offset = offset
+            ls.fractions_paper(w.phi, w.grid.w_cell, self.h, offset) \
+                if self.scene.fraction_rule == "paper" else \
+                ls.fractions_supersample(w.phi, w.grid.w_cell, self.h,
+                                         self.scene.supersample, w.grid.walls_vec, offset)
+            return red.sum_cells(w.grid.w_cell, w.grid.rows) * cells
+
+        lo, hi = -0.5 * self.h, 0.5 * self.h
+        v_lo, v_hi = volume(lo), volume(hi)
+        if v_hi - v_lo <= 1e-9 * target:
+            best = 0.0           # no surface in the window (a box filled to its walls)
+        elif v_lo >= target:
+            best = lo
+        elif v_hi <= target:
+            best = hi
+        else:
+            for _ in range(24):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if volume(mid) < target else (lo, mid)
+            best = 0.5 * (lo + hi)
+        self.surface_offset = best
+        self._fractions()
 
     def _choose_dt(self, umax, t_target):
         g = float(np.linalg.norm(self.scene.gravity))
@@ -504,8 +556,9 @@ class Simulation:
         _body_force(w.u_adv, w.solver.ustar, ti.Vector([float(c) for c in g]),
                     w.grid.walls_vec)
         ti.sync()
+        rate = self.divergence_target(dt)
         t1 = time.perf_counter()
-        info = w.solver.solve(dt)
+        info = w.solver.solve(dt, divergence=rate)
         ti.sync()
         t2 = time.perf_counter()
         for name, arr in (("stress", w.solver.sigma), ("velocity after the stress solve",
@@ -516,7 +569,8 @@ class Simulation:
                     f"step {self.step_count + 1} (t = {self.t:.6g} s, dt = {dt:.3g} s): the "
                     f"{name} is not finite in {bad} values ({info.message})")
         ls.tag_from_weights(w.grid.w_face, w.tag, w.solver.vel)
-        ls.extrapolate(w.solver.vel, w.tag, w.phi, self.layers, w.grid.walls_vec)
+        ls.extrapolate(w.solver.vel, w.tag, w.phi, self.layers, w.grid.walls_vec,
+                       w.grid.w_cell, w.open_walls)
         ti.sync()
         t3 = time.perf_counter()
         # advection: particles take the new velocity (PIC; APIC: and its gradient, C) and
@@ -524,7 +578,7 @@ class Simulation:
         # a uniform acceleration)
         _mean(w.u_adv, w.solver.vel, w.u_mid)
         pt.grid_to_particles(self.x, self.v, w.solver.vel, origin, self.inv_h, self.C)
-        pt.advect(self.x, w.u_mid, origin, self.inv_h, dt, sc.substeps, self.box_vec,
+        pt.advect(self.x, self.v, w.u_mid, origin, self.inv_h, dt, sc.substeps, self.box_vec,
                   self.walls_vec, 1e-6 * self.h)
         self._choose_window()
         self._particles_to_grid()
@@ -534,7 +588,8 @@ class Simulation:
         ti.sync()
         t5 = time.perf_counter()
         w = self.win
-        ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec)
+        ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
+                       w.open_walls)
         ti.sync()
         t6 = time.perf_counter()
         tm["body_force"] += t1 - t0
@@ -552,8 +607,35 @@ class Simulation:
         tot.failures += 0 if info.converged else 1
         self.last = StepInfo(self.step_count, self.t, dt, umax, info.newton_iterations,
                              info.cg_iterations, info.converged, info.residual, info.message,
-                             tuple(int(v) for v in w.n))
+                             tuple(int(v) for v in w.n), info.divergence)
         return self.last
+
+    # the largest share of the volume that one step's correction may restore, and the
+    # error below which it does nothing (a fluid held at rest by the solve moves at its
+    # tolerance, 1e-4 g dt: it changed the volume of a resting layer by 1e-7 in a step)
+    VOLUME_STEP_MAX = 0.01
+    VOLUME_DEAD_BAND = 1e-3
+
+    def divergence_target(self, dt: float) -> float:
+        """The volume correction's divergence (1/s) for a step of dt from the current
+        fractions: ``beta (V0 - V) / (V dt)``, beta = Scene.volume_correction, V0 the
+        initial fluid volume, the share ``beta (V0 - V)/V`` capped at VOLUME_STEP_MAX, and 0
+        while ``|V0 - V|/V`` is within VOLUME_DEAD_BAND (so a fluid at rest stays exactly at
+        rest). The stress solve makes div u equal to it in every cell with fluid, a uniform
+        dilatation of the fluid, except in a rigid step (u* a rigid motion: free fall), which
+        keeps the volume whatever its fractions show (StepInfo.divergence: what was met)."""
+        beta = self.scene.volume_correction
+        if beta == 0.0:
+            return 0.0
+        v = red.sum_cells(self.win.grid.w_cell, self.win.grid.rows) * self.h ** 3 * \
+            self.scene.mirror_factor
+        if not v > 0.0:
+            return 0.0
+        error = (self.volume_initial - v) / v
+        if abs(error) <= self.VOLUME_DEAD_BAND:
+            return 0.0
+        share = max(-self.VOLUME_STEP_MAX, min(self.VOLUME_STEP_MAX, beta * error))
+        return share / dt
 
     def _grid_from_particles(self):
         """What the window holds at the start of a step, from the particles alone: the
@@ -561,8 +643,9 @@ class Simulation:
         timed piece by piece.)"""
         self._particles_to_grid()
         self._surface()
-        ls.extrapolate(self.win.u_adv, self.win.tag, self.win.phi, self.layers,
-                       self.win.grid.walls_vec)
+        w = self.win
+        ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
+                       w.open_walls)
 
     def _particles_to_grid(self):
         w = self.win

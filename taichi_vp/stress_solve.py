@@ -62,6 +62,7 @@ class SolveInfo:
     backtracks: int
     wall_time_s: float
     message: str
+    divergence: float = 0.0    # the divergence target the solve met (1/s; 0 if rigid)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -156,6 +157,7 @@ class StressSolver:
         self.part3_2 = ti.Vector.ndarray(3, R, size // red.CHUNK + 1)
         self.precond = pc.make(self.options.preconditioner, self)
         self.last_info = None
+        self._shift = 0.0    # the divergence target over 3 (1/s), set by _prepare
         self.trace = []      # (Newton iteration, its CG count, |grad|/|B u*|, step) of a solve
 
     def set_rheology(self, rheology: Rheology) -> None:
@@ -208,11 +210,11 @@ class StressSolver:
         """f(sqrt J2) (Pa/s) at cells, 0 without fluid (see :meth:`cell_invariants`)."""
         return self.cell_invariants()[0]
 
-    def dual_value(self, dt: float) -> float:
+    def dual_value(self, dt: float, divergence: float = 0.0) -> float:
         """Phi(sigma) at the current stresses and u* (for checks; the solver never needs it)."""
         g = self.grid
         sdt = dt / self.density
-        self._prepare(sdt)
+        self._prepare(sdt, divergence)
         self._divergence(self.sigma, self.bt)
         quad = 0.5 * sdt * red.dot_faces(self.bt, self.bt, g.w_face, g.rows)
         lin = red.dot(self.sigma, self.bus, g.rows)
@@ -222,10 +224,10 @@ class StressSolver:
                                self.rheology.kind, *self._params)
         return quad - lin + pot
 
-    def gradient(self, dt: float) -> np.ndarray:
+    def gradient(self, dt: float, divergence: float = 0.0) -> np.ndarray:
         """grad Phi at the current stresses (padded, 6 components), for checks."""
         sdt = dt / self.density
-        self._prepare(sdt)
+        self._prepare(sdt, divergence)
         self._evaluate(sdt, 1.0 / self.grid.h)
         return self.grad.to_numpy()
 
@@ -244,12 +246,20 @@ class StressSolver:
         self.sigma.fill(0)
 
     # -- the solve -----------------------------------------------------------------------
-    def solve(self, dt: float, warm_start: bool = True) -> SolveInfo:
+    def solve(self, dt: float, warm_start: bool = True, divergence: float = 0.0) -> SolveInfo:
         """Solve one stress step of size dt (s) from the u* held in ``self.ustar``.
+
+        ``divergence`` (1/s): the target of div u in every cell with fluid, 0 for an
+        incompressible step (the volume correction, Simulation). The pressure is the
+        multiplier of the trace, so the target is one more linear term:
+        ``sigma . (B u - W e)`` with ``e`` = divergence/3 on each normal component, i.e.
+        B u* becomes ``B u* - W e`` in Phi and grad Phi; the Hessian is unchanged.
 
         Afterwards ``self.vel`` holds u (ghosts filled) and ``self.sigma`` the stresses."""
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
+        if not math.isfinite(divergence):
+            raise ValueError(f"the divergence target must be finite, got {divergence!r}")
         t0 = time.perf_counter()
         g, opt = self.grid, self.options
         inv_h = 1.0 / g.h
@@ -267,11 +277,15 @@ class StressSolver:
                                                        g.w_stress.shape[1] *
                                                        g.w_stress.shape[2] * 6)
         if scale <= floor:
-            # u* is a rigid motion compatible with the walls: sigma = 0 is the exact solution
+            # u* is a rigid motion compatible with the walls: sigma = 0 is the exact solution.
+            # A rigid motion keeps the volume, so a divergence target is dropped here (what
+            # the fractions of a moving body show is their discretisation, not a change)
             self.sigma.fill(0)
             self._evaluate(sdt, inv_h)
             return self._finish(SolveInfo(True, 0, 0, 0.0, 0.0, 0, 0.0,
                                           "u* is rigid: zero stress"), t0)
+        if divergence != 0.0:
+            scale = self._set_divergence(divergence)
         self.trace = []
         if not warm_start:
             self.sigma.fill(0)
@@ -293,7 +307,7 @@ class StressSolver:
             done, gnorm = self._dissipative_fallback(sdt, inv_h, gnorm)
             message = f"{message}; {done}"
         info = SolveInfo(converged, newton, cg_total, gnorm / scale, scale, backtracks, 0.0,
-                         message)
+                         message, 3.0 * self._shift)
         return self._finish(info, t0)
 
     def _newton_loop(self, sdt, inv_h, scale, quadratic, tol=None):
@@ -361,12 +375,14 @@ class StressSolver:
             converged = gnorm <= tol * scale
         return converged, newton, cg_total, backtracks, gnorm, message
 
-    def _prepare(self, sdt: float) -> float:
-        """Ghosts of u*, diag(dt B M^-1 B^T) and B u* (u* on unknown faces, 0 on walls).
-        Returns |B u*|."""
+    def _prepare(self, sdt: float, divergence: float = 0.0) -> float:
+        """Ghosts of u*, diag(dt B M^-1 B^T) and B u* - W e (u* on unknown faces, 0 on
+        walls; e the divergence target, see :meth:`solve`), which every later piece of this
+        solve reads. Returns |B u* - W e|."""
         g = self.grid
         inv_h = 1.0 / g.h
         self._model = (self.rheology.kind, self._params)
+        self._shift = 0.0
         ops.fill_face_ghosts(self.ustar, g.walls_vec)
         _diag_b(g.w_stress, g.w_face_ghosted, self.diag_b, sdt * inv_h * inv_h)
         ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.tv, 0.0,
@@ -374,6 +390,15 @@ class StressSolver:
         ops.fill_face_ghosts(self.tv, g.walls_vec)
         ops.strain_plus_potential(self.tv, self.sigma, self.sigma, self.coef, g.w_stress,
                                   self.diag_b, self.bus, inv_h, 0.0, ops.MODE_STRAIN)
+        if divergence != 0.0:
+            return self._set_divergence(divergence)
+        return math.sqrt(red.dot(self.bus, self.bus, g.rows))
+
+    def _set_divergence(self, divergence: float) -> float:
+        """B u* -> B u* - W e (after _prepare); returns the new norm."""
+        g = self.grid
+        self._shift = float(divergence) / 3.0     # W e per normal component, over W
+        _add_normal(self.bus, g.w_stress, -self._shift)
         return math.sqrt(red.dot(self.bus, self.bus, g.rows))
 
     def _list_indices(self) -> None:
@@ -447,8 +472,8 @@ class StressSolver:
             return math.sqrt(_evaluate_listed(
                 self.act, self.n_act, self.sigma, self.ustar, g.w_cell, g.w_stress, g.w_face,
                 g.ok_face, self.coef, self.bt, self.vel, self.grad, self.diag_b,
-                self.cg.part, self.cg.part2, g.walls_vec, inv_h, sdt, self._model[0],
-                *self._model[1], kappa, self.serial_kernels()))
+                self.cg.part, self.cg.part2, g.walls_vec, inv_h, sdt, self._shift,
+                self._model[0], *self._model[1], kappa, self.serial_kernels()))
         self._update_coefficients(self.sigma, kappa)
         self._divergence(self.sigma, self.bt)
         ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.vel, sdt,
@@ -456,6 +481,8 @@ class StressSolver:
         ops.fill_face_ghosts(self.vel, g.walls_vec)
         ops.strain_plus_potential(self.vel, self.sigma, self.sigma, self.coef, g.w_stress,
                                   self.diag_b, self.grad, inv_h, 0.0, ops.MODE_GRAD)
+        if self._shift != 0.0:
+            _add_normal(self.grad, g.w_stress, self._shift)
         return math.sqrt(red.dot(self.grad, self.grad, g.rows))
 
     def serial_kernels(self) -> bool:
@@ -624,6 +651,14 @@ def _diag_b(ws: ti.types.ndarray(), wfg: ti.types.ndarray(), diag: ti.types.ndar
 
 
 @ti.kernel
+def _add_normal(a: ti.types.ndarray(), ws: ti.types.ndarray(), value: float):
+    """a += W_s value on the three normal components (stress space)."""
+    for I in ti.grouped(a):
+        for c in ti.static(range(3)):
+            a[I][c] += ws[I][c] * value
+
+
+@ti.kernel
 def _mask_stress(sig: ti.types.ndarray(), ws: ti.types.ndarray()):
     """sigma = 0 where it is not an unknown (W_s = 0)."""
     for I in ti.grouped(sig):
@@ -669,11 +704,11 @@ def _evaluate_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray()
                      vel: ti.types.ndarray(), grad: ti.types.ndarray(),
                      diag_b: ti.types.ndarray(), part: ti.types.ndarray(),
                      part2: ti.types.ndarray(), walls: ops.walls_t, inv_h: float, sdt: float,
-                     kind: ti.template(), mubar: float, k: float, m: float, delta: float,
-                     floor: float, serial: ti.template()) -> float:
+                     shift: float, kind: ti.template(), mubar: float, k: float, m: float,
+                     delta: float, floor: float, serial: ti.template()) -> float:
     """StressSolver._evaluate on the listed indices (no periodic axis): coefficients,
-    bt = B^T sigma (folded), u = u* - dt/rho bt / W_f (ghosts filled), grad Phi; returns
-    |grad|^2."""
+    bt = B^T sigma (folded), u = u* - dt/rho bt / W_f (ghosts filled), grad Phi (with
+    W_s shift on the normal components: the divergence target); returns |grad|^2."""
     nc = ops._sizes(wc)
     ti.loop_config(serialize=serial)
     for q in range(n):
@@ -691,6 +726,8 @@ def _evaluate_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray()
         I = act[q]
         g = ops._strain_potential_at(vel, sig, sig, coef, ws, diag_b, I, inv_h, 0.0,
                                      ops.MODE_GRAD)
+        for c in ti.static(range(3)):
+            g[c] += ws[I][c] * shift
         grad[I] = g
         part[q] = (g * g).sum()
     return red.sum_listed(part, part2, n, serial)

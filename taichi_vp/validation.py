@@ -213,10 +213,9 @@ def film_flow(fluid: str = "newtonian", res: int = 12, depth: float = 0.1,
     """A film of ``depth`` (``res`` cells across it) on a no-slip bed under gravity tilted by
     theta, with 0.6 ``depth`` of air above (free-slip lid), 4 x 4 cells along x and y
     (periodic), from rest; the profile at ``t_end`` (or once settled), against the exact
-    one for the depth the film has in the simulation (:func:`film_depth`: the seeding keeps
-    a particle whose ball of h/4 lies inside the layer, so the top lattice row, h/6 below
-    the surface, is left out and the film is thinner than ``depth`` by about h/3;
-    ``extra`` has both depths)."""
+    one for the depth the film has in the simulation (:func:`film_depth`, the fractions'
+    depth: since issue 12 the nominal one to within the lattice, h/3; ``extra`` has
+    both depths)."""
     fluid_rh = FILM_FLUIDS[fluid] if isinstance(fluid, str) else fluid
     h = depth / res
     nz = int(round(1.6 * res))

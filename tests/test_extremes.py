@@ -183,21 +183,16 @@ def test_cfl_4_collapse_is_stable():
     assert z_drop(rec) > 0.1 * H
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "time loop, not the stress solve: a block dropped onto the floor ends the step in which it "
-    "meets the floor with more kinetic energy than gravity's work on it. The particles' "
-    "velocities and displacements of that step disagree near the floor: v_p is the post-solve "
-    "grid velocity at the start position (grid_to_particles before advect, Simulation.step), "
-    "x_p moves by RK2 through u_mid, which the floor's w = 0 slows. cfl=4, block 4x4x3 cells "
-    "2 cells up, mubar=1e-3: step 2 (t=0.0875 s) KE exceeds KE0+W by 4.9 % of W (7.0e-4 J), "
-    "while the solve dissipates (grid KE of u* 1.174e-2 J -> 1.074e-2 J after it). cfl=1, "
-    "block 5 cells up: step 6 (t=0.0994 s, a zero-stress step), 0.16 % of W. Not a cfl range "
-    "a Scene could refuse; sampling v_p after the advection instead (tried) breaks the bound "
-    "in the plain collapse (0.5 %), so it needs an energy-consistent transfer/advection."))
 @pytest.mark.parametrize("cfl, z0", [(4.0, 0.02), (1.0, 0.05)])
 def test_block_dropped_on_the_floor_gains_no_energy(cfl, z0):
     """A block falling onto the floor (free fall, then an inelastic impact): the kinetic
-    energy never exceeds the work of gravity, at the default CFL number and at 4."""
+    energy never exceeds the work of gravity, at the default CFL number and at 4, also in
+    the step in which it meets the floor. That step used to gain energy (0.16 % of gravity's
+    work at CFL 1, 4.9 % at CFL 4; 0.55 % at CFL 1 with the volume-exact seeding): the
+    particles took the full post-solve velocity while the floor's w = 0, which they had not
+    reached, slowed their displacement. Now the wall faces under air carry the extrapolated
+    velocity (levelset.extrapolate) and a particle the wall stops loses its velocity into
+    the wall (particles.advect), so velocity and displacement agree."""
     step_checked(scene(vp.newtonian(1e-3), lo=(0.0, 0.0, z0), hi=(0.04, 0.04, z0 + 0.03),
                        cfl=cfl, t_end=0.2 if cfl > 1 else 0.25))
 

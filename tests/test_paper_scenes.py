@@ -148,22 +148,23 @@ def test_sphere_bingham_spreads_less_than_newtonian():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fluid", [
-    "newtonian", "bingham", "dilatant",
-    pytest.param("pseudoplastic", marks=pytest.mark.xfail(
-        reason="not yet: the pseudoplastic slump thins to 3-5 cells and loses 2.9 % "
-               "(docs/bench_scenes.md)", strict=True))])
-def test_slump_volume_holds_at_the_paper_resolution(fluid):
-    """The paper's slump run (50^3, to 0.8 s): the volume stays within 2 %."""
-    sc = slump.build(fluid, res=50, t_end=0.8, frame_dt=0.1)
+@pytest.mark.parametrize("scene, fluid, bound", [
+    ("slump", f, 0.005) for f in ("newtonian", "bingham", "dilatant", "pseudoplastic")] + [
+    ("sphere", f, 0.02) for f in ("newtonian", "bingham", "dilatant", "pseudoplastic")])
+def test_volume_holds_at_the_paper_resolution(scene, fluid, bound):
+    """The paper's runs (50 cells; slumps to 0.8 s, spheres to 0.4 s) with the volume
+    correction: the volume stays within 0.5 % for the slumps and 2 % for the spheres, whose
+    splashes thin to one or two cells (before issue 12: 0.4-2.9 % and 1.7-10 %)."""
+    mod, t_end = (slump, 0.8) if scene == "slump" else (sphere, 0.4)
+    sc = mod.build(fluid, res=50, t_end=t_end, frame_dt=0.05)
     sim = vp.Simulation(sc)
     v0 = sim.volume()
     worst = 0.0
-    while sim.t < 0.8 - 1e-12:
-        sim.run_to(min(0.8, round(sim.t + 0.1, 10)))
+    while sim.t < t_end - 1e-12:
+        sim.run_to(min(t_end, round(sim.t + 0.05, 10)))
         worst = max(worst, abs(sim.volume() / v0 - 1))
-    print(f"{fluid}: largest volume drift {100 * worst:.2f} %")
-    assert worst < 0.02
+    print(f"{scene} {fluid}: largest volume drift {100 * worst:.2f} %")
+    assert worst < bound
 
 
 def test_inclined_film_script_runs(tmp_path):

@@ -30,24 +30,24 @@ ORIGIN = ti.Vector([0.0, 0.0, 0.0])
 
 
 def test_seeding_follows_the_shape_not_the_cells():
-    """A cone's particles: 27 per cell of its volume less the inset (r times the free
-    surface's area, 7 % here), every
-    one at least r = h/4 inside the cone's free boundary, none beyond the axis planes."""
+    """A cone's particles hold its volume: N (h/3)^3 within 0.1 % of the quarter cone's (the
+    midpoint rule on the sub-cube lattice), every one inside the cone, the lattice rows on
+    the floor and the symmetry planes kept (a wall is not a surface). A box whose faces lie
+    on the lattice is exact; a union of two disjoint shapes seeds the sum of the two."""
     h = 0.01
     cone = vp.ConeFrustum((0.0, 0.0, 0.0), 0.1, 0.05, 0.3)
     walls = vp.Walls()
     x = pt.seed(cone, h, (0.5, 0.5, 0.5), walls)
-    quarter = cone.volume / 4
-    free_area = (np.pi * 0.15 * np.hypot(0.05, 0.3) + np.pi * 0.05 ** 2) / 4
-    inset = quarter - 0.25 * h * free_area
-    assert abs(len(x) / (27 * inset / h ** 3) - 1) < 0.01
-    assert x.min() > 0
-    # inset: the ball of radius h/4 is inside the cone wherever it is inside the box
-    d = cone.sdf(x)
-    away = (x[:, 0] > 0.25 * h) & (x[:, 1] > 0.25 * h) & (x[:, 2] > 0.25 * h)
-    assert d[away].max() <= -0.25 * h + 1e-12
-    # the lattice rows on the floor and the symmetry planes are kept (a wall is not a surface)
-    assert x[:, 2].min() < 0.25 * h and x[:, 0].min() < 0.25 * h
+    s = h / 3
+    assert abs(len(x) * s ** 3 / (cone.volume / 4) - 1) < 1e-3
+    assert x.min() > 0 and cone.sdf(x).max() <= 0.0
+    assert x[:, 2].min() < s and x[:, 0].min() < s and x[:, 1].min() < s
+    box = vp.Box((0.02, 0.03, 0.0), (0.02 + 7 * s, 0.03 + 5 * s, 11 * s))
+    assert len(pt.seed(box, h, (0.5, 0.5, 0.5))) == 7 * 5 * 11
+    ball = vp.Sphere((0.35, 0.35, 0.3), 0.05)
+    both = pt.seed(cone | ball, h, (0.5, 0.5, 0.5))
+    assert len(both) == len(x) + len(pt.seed(ball, h, (0.5, 0.5, 0.5)))
+    assert pt.particle_radius(h) == 0.5 * s
 
 
 def test_trilinear_transfers_reproduce_linear_fields():
@@ -92,10 +92,10 @@ def test_advection_is_second_order_in_a_rotation():
         faces.append([-(pos[..., 1] - c0[1]), pos[..., 0] - c0[0], 0 * pos[..., 0]][c])
     a["vel"].from_numpy(grid.faces_to_padded(*faces))
     xs = np.array([[0.8, 0.5, 0.2], [0.5, 0.25, 0.2]])
-    x = _to_ti(xs)
+    x, v = _to_ti(xs), _to_ti(np.zeros_like(xs))
     box = ti.Vector([1.0, 1.0, 0.4])
     for _ in range(10):
-        pt.advect(x, a["vel"], ORIGIN, 1.0 / h, np.pi / 20, 5, box, grid.walls_vec, 1e-9)
+        pt.advect(x, v, a["vel"], ORIGIN, 1.0 / h, np.pi / 20, 5, box, grid.walls_vec, 1e-9)
     r0 = np.hypot(*(xs[:, :2] - c0).T)
     got = x.to_numpy()
     r1 = np.hypot(*(got[:, :2] - c0).T)
@@ -105,54 +105,92 @@ def test_advection_is_second_order_in_a_rotation():
 
 
 def _flat_layer(h, n, depth, rule):
-    """Particles of a lattice filling z < depth; returns phi and W of the window."""
+    """Lattice particles (3 per cell edge) filling z < depth, the surface of the sub-cubes
+    they stand for at the lattice plane nearest above; returns the grid, its arrays, phi and
+    W of the window, and that surface's height (m)."""
     grid, a = _window(n, h)
     k = 3
-    axes = [(np.arange(n[d] * k) + 0.5) * h / k for d in range(3)]
+    s = h / k
+    axes = [(np.arange(n[d] * k) + 0.5) * s for d in range(3)]
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    pts = pts[pts[:, 2] < depth - 0.25 * h]   # outermost row at depth - h/2
+    pts = pts[pts[:, 2] < depth]
+    surface = pts[:, 2].max() + 0.5 * s
     x = _to_ti(pts)
     cap = 8 * h
+    r = pt.particle_radius(h, k)
     if rule == "nearest":
-        ls.phi_from_particles(x, a["phi"], ORIGIN, h, 0.25 * h, cap, grid.walls_vec)
+        ls.phi_from_particles(x, a["phi"], ORIGIN, h, r, cap, grid.walls_vec)
     else:
-        rbar = ls.calibrate_rbar(h, k, 2 * h, 0.25 * h)   # the scenes' kernel, 2h
-        ls.phi_averaged(x, a["phi"], a["tmp"], a["acc"], ORIGIN, h, 2 * h, rbar, cap,
+        averaged = ls.AveragedRule(h, k, 2 * h)   # the scenes' kernel, 2h
+        ls.phi_averaged(x, a["phi"], a["tmp"], a["acc"], ORIGIN, h, averaged, cap,
                         grid.walls_vec, ti.Vector([1] * 6, dt=ti.i32),
                         ti.Vector([n[d] * h for d in range(3)]),
-                        r_nearest=0.25 * h if rule == "closed" else None)
-    ls.redistance(a["phi"], a["tmp"], a["flag"], h, cap, grid.walls_vec)
+                        r_nearest=r if rule == "closed" else None)
+    ls.redistance(a["phi"], a["tmp"], a["flag"], h, cap, grid.walls_vec,
+                  from_air=rule == "nearest")
     ls.fractions_paper(a["phi"], grid.w_cell, h)
     grid.rebuild_masks()
     phi = grid.unpad(a["phi"].to_numpy(), (0.5, 0.5, 0.5))
-    return grid, a, phi, grid.cell_fractions()
+    return grid, a, phi, grid.cell_fractions(), surface
 
 
-@pytest.mark.parametrize("rule", [
-    "nearest", "closed",
-    pytest.param("averaged", marks=pytest.mark.xfail(
-        strict=True, reason="not yet: the averaged rule alone (the scenes' default) puts a "
-        "flat layer's surface 0.1 h low (rbar is calibrated on the zero crossing, the "
-        "fraction rule reads phi's slope); volume drift, what the scenes need, is unaffected"))])
+@pytest.mark.parametrize("rule", ["nearest", "closed", "averaged"])
 def test_flat_layer_distance_and_fractions(rule):
-    """A lattice layer whose outermost row is h/2 below z = 0.5 m: each column's W sums to
-    that row + r = 0.5 m - h/4 (the surface both rules put r beyond the last row) within h/50
-    (walls included: the averaged rule mirrors particles there); fast sweeping makes phi a
-    distance (|phi_k+1 - phi_k| = h) in the liquid and in the air beyond the particles."""
-    h, n, depth = 0.05, (4, 4, 16), 0.5
-    grid, a, phi, W = _flat_layer(h, n, depth, rule)
-    col = W.sum(axis=2) * h
-    assert np.max(np.abs(col - (depth - h / 4))) < h / 50
+    """A lattice layer whose surface (s/2 beyond its outermost row) lies at each of the
+    three lattice planes within a cell: each column's W sums to that height within h/20
+    (the particles' volume; walls included: the averaged rule mirrors particles there);
+    fast sweeping makes phi a distance (|phi_k+1 - phi_k| = h) in the liquid and in the air
+    beyond the particles."""
+    h, n = 0.05, (4, 4, 16)
+    for depth in (0.5, 0.5 + h / 3, 0.5 + 2 * h / 3):
+        grid, a, phi, W, surface = _flat_layer(h, n, depth + 1e-9, rule)
+        assert abs(surface - depth) < 1e-9
+        col = W.sum(axis=2) * h
+        assert np.max(np.abs(col - surface)) < h / 20
+    grid, a, phi, W, surface = _flat_layer(h, n, 0.5, rule)
     dz = np.diff(phi[1, 1, :])
     np.testing.assert_allclose(dz[3:8], h, rtol=1e-12)      # deep liquid (below: the cap)
     np.testing.assert_allclose(dz[11:14], h, rtol=1e-12)    # air beyond the exact band
+
+
+@pytest.mark.parametrize("rule", ["nearest", "averaged"])
+def test_tilted_layer_fractions_hold_the_particles(rule):
+    """A layer under a wavy surface, z = 0.35 m + A sin(2 pi x / L) with slopes up to 20
+    degrees (periodic along x and y): the fractions hold the particles' volume within 1 %
+    (the surface is tilted in most cells, where a liquid cell's depth is not the distance
+    along one axis)."""
+    h, n = 0.05, (18, 3, 14)
+    walls = vp.Walls.make("free_slip", x="periodic", y="periodic")
+    grid, a = _window(n, h, walls)
+    k = 3
+    s = h / k
+    axes = [(np.arange(n[d] * k) + 0.5) * s for d in range(3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    slope = np.tan(np.radians(20.0))
+    L = n[0] * h
+    top = 0.35 + slope * L / (2 * np.pi) * np.sin(2 * np.pi * pts[:, 0] / L)
+    pts = pts[pts[:, 2] < top]
+    x = _to_ti(pts)
+    cap = 8 * h
+    r = pt.particle_radius(h, k)
+    if rule == "nearest":
+        ls.phi_from_particles(x, a["phi"], ORIGIN, h, r, cap, grid.walls_vec)
+    else:
+        ls.phi_averaged(x, a["phi"], a["tmp"], a["acc"], ORIGIN, h, ls.AveragedRule(h, k, 2 * h),
+                        cap, grid.walls_vec, ti.Vector([0, 0, 0, 0, 1, 1], dt=ti.i32),
+                        ti.Vector([n[d] * h for d in range(3)]))
+    ls.redistance(a["phi"], a["tmp"], a["flag"], h, cap, grid.walls_vec,
+                  from_air=rule == "nearest")
+    ls.fractions_paper(a["phi"], grid.w_cell, h)
+    volume = grid.cell_fractions().sum() * h ** 3
+    assert abs(volume / (len(pts) * s ** 3) - 1) < 0.01
 
 
 def test_extrapolation_copies_along_the_normal():
     """Under a flat surface u varies along x and y; grad u . grad phi = 0 means each air face
     takes the value of the last liquid face below it, exactly."""
     h, n, depth = 0.05, (6, 6, 16), 0.4
-    grid, a, phi, W = _flat_layer(h, n, depth, "nearest")
+    grid, a, phi, W, _ = _flat_layer(h, n, depth, "nearest")
     rng = np.random.default_rng(0)
     vel = np.zeros(grid.storage + (3,))
     vel[..., 0] = rng.normal(size=grid.storage)
@@ -161,7 +199,8 @@ def test_extrapolation_copies_along_the_normal():
     ls.tag_from_weights(grid.w_face, a["tag"], a["vel"])
     known_top = {}
     wf = grid.w_face.to_numpy()
-    ls.extrapolate(a["vel"], a["tag"], a["phi"], 4, grid.walls_vec)
+    ls.extrapolate(a["vel"], a["tag"], a["phi"], 4, grid.walls_vec, grid.w_cell,
+                   ti.Vector([1] * 6, dt=ti.i32))
     got = a["vel"].to_numpy()
     for c in (0, 1):
         # the highest active face in each column, and the four above it

@@ -71,10 +71,11 @@ def test_film_flow_through_the_pipeline(fluid):
 
 
 def test_slump_spread_converges_with_the_grid():
-    """The Bingham slump's spread at 0.8 s at 16, 24 and 32 cells grows toward the finer
-    runs' value (275 mm at 50 cells, 277 mm at 70, 280 mm extrapolated: docs/validation.md)
-    with shrinking differences (measured 24 -> 32: 3.9 mm; 32 -> 50: 2.5 mm; 50 -> 64: 1.4 mm).
-    A solve or surface that did not converge would scatter instead."""
+    """The Bingham slump's spread at 0.8 s at 16, 24 and 32 cells: with the fluid's volume
+    exact at every resolution (issue 12) it hardly depends on the grid, 285.4, 283.6 and
+    283.6 mm against 282.9 mm at 50 cells (docs/validation.md), the differences shrinking.
+    (When the seeding lost 3-6 % of the cone, more at coarse grids, it grew from 16 cells
+    toward 275 mm at 50.) A solve or surface that did not converge would scatter instead."""
     slump = load_scene("slump")
     import taichi_vp as vp
 
@@ -84,5 +85,5 @@ def test_slump_spread_converges_with_the_grid():
         sim.run_to(0.8)
         spread.append(slump.measure(sim)["spread_mm"])
     d1, d2 = spread[1] - spread[0], spread[2] - spread[1]
-    assert 0 < d2 < d1, spread
-    assert 265.0 < spread[2] < 280.0, spread
+    assert abs(d2) < abs(d1), spread
+    assert all(278.0 < s < 288.0 for s in spread), spread

@@ -122,9 +122,9 @@ def film_section(resolutions):
              "Depth 0.1 m, 30 degrees, rho = 1000 kg/m^3, no-slip bed, free surface, periodic "
              "along and across the flow, particles and a moving surface, PIC, from rest to "
              "t = 1 s. The exact profile is taken for the depth the film has in the "
-             "simulation (the seeding leaves out the top lattice row: about h/3 thinner than "
-             "0.1 m; both depths are listed). Error: largest |u - u_exact| / exact surface "
-             "speed.", "",
+             "simulation (its fractions' depth: since issue 12 the seeding fills the layer, so "
+             "this is 0.1 m to within the seeding lattice, h/3). Error: largest "
+             "|u - u_exact| / exact surface speed.", "",
              "| fluid | cells across | depth (mm) | error | surface speed (m/s) | exact (m/s) | "
              "steps | Newton | CG | wall (s) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for ax, name in zip(axes, names):
