@@ -104,34 +104,42 @@ def test_advection_is_second_order_in_a_rotation():
     np.testing.assert_allclose(got[0, :2], [0.5, 0.8], atol=2e-3)
 
 
-def _flat_layer(h, n, depth, rule):
-    """Lattice particles (3 per cell edge) filling z < depth, the surface of the sub-cubes
-    they stand for at the lattice plane nearest above; returns the grid, its arrays, phi and
-    W of the window, and that surface's height (m)."""
-    grid, a = _window(n, h)
-    k = 3
-    s = h / k
-    axes = [(np.arange(n[d] * k) + 0.5) * s for d in range(3)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    pts = pts[pts[:, 2] < depth]
-    surface = pts[:, 2].max() + 0.5 * s
+def _lattice(n, h, k=3):
+    """The seeding lattice of a window of n cells: (N, 3) sub-cube centres (m)."""
+    axes = [(np.arange(n[d] * k) + 0.5) * (h / k) for d in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+def _surface(grid, a, pts, rule, mirror, k=3):
+    """phi (redistanced) and the paper's fractions of particles ``pts`` by ``rule``, the
+    scenes' radii (r = s/2, the averaged kernel 2h); ``mirror``: the averaged rule's."""
+    h, n = grid.h, grid.n
     x = _to_ti(pts)
     cap = 8 * h
     r = pt.particle_radius(h, k)
     if rule == "nearest":
         ls.phi_from_particles(x, a["phi"], ORIGIN, h, r, cap, grid.walls_vec)
     else:
-        averaged = ls.AveragedRule(h, k, 2 * h)   # the scenes' kernel, 2h
-        ls.phi_averaged(x, a["phi"], a["tmp"], a["acc"], ORIGIN, h, averaged, cap,
-                        grid.walls_vec, ti.Vector([1] * 6, dt=ti.i32),
-                        ti.Vector([n[d] * h for d in range(3)]),
+        ls.phi_averaged(x, a["phi"], a["tmp"], a["acc"], ORIGIN, h,
+                        ls.AveragedRule(h, k, 2 * h), cap, grid.walls_vec,
+                        ti.Vector(mirror, dt=ti.i32), ti.Vector([n[d] * h for d in range(3)]),
                         r_nearest=r if rule == "closed" else None)
     ls.redistance(a["phi"], a["tmp"], a["flag"], h, cap, grid.walls_vec,
                   from_air=rule == "nearest")
     ls.fractions_paper(a["phi"], grid.w_cell, h)
     grid.rebuild_masks()
+
+
+def _flat_layer(h, n, depth, rule):
+    """Lattice particles (3 per cell edge) filling z < depth, the surface of the sub-cubes
+    they stand for at the lattice plane nearest above; returns the grid, its arrays, phi and
+    W of the window, and that surface's height (m)."""
+    grid, a = _window(n, h)
+    pts = _lattice(n, h)
+    pts = pts[pts[:, 2] < depth]
+    _surface(grid, a, pts, rule, [1] * 6)
     phi = grid.unpad(a["phi"].to_numpy(), (0.5, 0.5, 0.5))
-    return grid, a, phi, grid.cell_fractions(), surface
+    return grid, a, phi, grid.cell_fractions(), pts[:, 2].max() + h / 6
 
 
 @pytest.mark.parametrize("rule", ["nearest", "closed", "averaged"])
@@ -162,28 +170,14 @@ def test_tilted_layer_fractions_hold_the_particles(rule):
     h, n = 0.05, (18, 3, 14)
     walls = vp.Walls.make("free_slip", x="periodic", y="periodic")
     grid, a = _window(n, h, walls)
-    k = 3
-    s = h / k
-    axes = [(np.arange(n[d] * k) + 0.5) * s for d in range(3)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    pts = _lattice(n, h)
     slope = np.tan(np.radians(20.0))
     L = n[0] * h
     top = 0.35 + slope * L / (2 * np.pi) * np.sin(2 * np.pi * pts[:, 0] / L)
     pts = pts[pts[:, 2] < top]
-    x = _to_ti(pts)
-    cap = 8 * h
-    r = pt.particle_radius(h, k)
-    if rule == "nearest":
-        ls.phi_from_particles(x, a["phi"], ORIGIN, h, r, cap, grid.walls_vec)
-    else:
-        ls.phi_averaged(x, a["phi"], a["tmp"], a["acc"], ORIGIN, h, ls.AveragedRule(h, k, 2 * h),
-                        cap, grid.walls_vec, ti.Vector([0, 0, 0, 0, 1, 1], dt=ti.i32),
-                        ti.Vector([n[d] * h for d in range(3)]))
-    ls.redistance(a["phi"], a["tmp"], a["flag"], h, cap, grid.walls_vec,
-                  from_air=rule == "nearest")
-    ls.fractions_paper(a["phi"], grid.w_cell, h)
+    _surface(grid, a, pts, rule, [0, 0, 0, 0, 1, 1])
     volume = grid.cell_fractions().sum() * h ** 3
-    assert abs(volume / (len(pts) * s ** 3) - 1) < 0.01
+    assert abs(volume / (len(pts) * (h / 3) ** 3) - 1) < 0.01
 
 
 def test_extrapolation_copies_along_the_normal():
