@@ -11,7 +11,7 @@ and the float precision before building a grid::
 from .backend import init
 from .boundaries import Walls, FREE_SLIP, NO_SLIP, PERIODIC
 from .rheology import (Rheology, newtonian, bingham, power_law, herschel_bulkley,
-                       paper_fluid, FLUIDS)
+                       paper_fluid, mix_fluid, FLUIDS, MIX_FLUIDS)
 from .grid import MacGrid
 from .stress_solve import StressSolver, SolverOptions, SolveInfo, SolverDivergedError
 from .shapes import Sphere, Box, Cylinder, ConeFrustum, Union
@@ -20,7 +20,8 @@ from .runner import run
 
 __all__ = [
     "init", "Walls", "FREE_SLIP", "NO_SLIP", "PERIODIC", "Rheology", "newtonian", "bingham",
-    "power_law", "herschel_bulkley", "paper_fluid", "FLUIDS", "MacGrid", "StressSolver",
+    "power_law", "herschel_bulkley", "paper_fluid", "mix_fluid", "FLUIDS", "MIX_FLUIDS",
+    "MacGrid", "StressSolver",
     "SolverOptions", "SolveInfo", "SolverDivergedError", "Sphere", "Box", "Cylinder",
     "ConeFrustum", "Union", "Scene", "SceneError", "Simulation", "run",
 ]

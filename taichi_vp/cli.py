@@ -5,6 +5,9 @@
                                             path of a scene script; options go to the scene
     taichi-vp render RUN_DIR [--color speed|potential|solid] [--every K] [--out DIR]
     taichi-vp compare RUN_DIR... [--time T] [--out FILE]
+    taichi-vp sweep SCENE --out DIR [--grid NAME=V1,V2 ...] [--points FILE]
+                          [--set NAME=VALUE ...] [--workers N] [--scheduler ADDRESS]
+                                            parameter sets of a scene on Dask (taichi_vp.sweep)
     taichi-vp info                          versions, backends, devices
 
 A user's mistake (unknown scene or option, impossible parameter, missing run directory) ends
@@ -75,6 +78,15 @@ def cmd_compare(args, rest):
     print(path)
 
 
+def cmd_sweep(args, rest):
+    from . import sweep
+
+    try:
+        sweep.main(args, rest)
+    except sweep.SweepError as err:
+        _fail(str(err))
+
+
 def cmd_info(args, rest):
     import numpy
     import taichi as ti
@@ -129,6 +141,22 @@ def parser():
                    "all runs reached)")
     c.add_argument("--out", default="compare.png")
     c.add_argument("--color", choices=("speed", "potential", "solid"), default="speed")
+    w = sub.add_parser("sweep", help="run a grid or list of parameter sets on Dask")
+    w.add_argument("scene", help="slump_test or falling_sphere (or slump, sphere)")
+    w.add_argument("--out", required=True, help="the sweep's directory (results.csv, "
+                   "points/); the same command again resumes")
+    w.add_argument("--grid", action="append", metavar="NAME=V1,V2,...",
+                   help="vary a scene option over values (the points are the product)")
+    w.add_argument("--points", metavar="FILE", help="a CSV of points: a header of option "
+                   "names, one point a row")
+    w.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="fix a scene option for every point (NAME= for a flag)")
+    w.add_argument("--workers", type=int, default=None,
+                   help="worker processes of the local cluster (default: the CPU count)")
+    w.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="a running Dask scheduler (tcp://host:8786) instead of a local "
+                        "cluster")
+    w.add_argument("--quiet", action="store_true")
     sub.add_parser("info", help="versions, backends and devices")
     return p
 
@@ -146,7 +174,7 @@ def main(argv=None):
         p.print_help()
         sys.exit(2)
     try:
-        {"run": cmd_run, "render": cmd_render, "compare": cmd_compare,
+        {"run": cmd_run, "render": cmd_render, "compare": cmd_compare, "sweep": cmd_sweep,
          "info": cmd_info}[args.command](args, rest)
     except KeyboardInterrupt:
         _fail("interrupted", 130)

@@ -199,6 +199,20 @@ class History:
         self._f.close()
 
 
+def read_history(path: str) -> list:
+    """The rows of a history CSV as dicts, numbers as floats (empty cells None)."""
+    def value(v):
+        if v == "":
+            return None
+        try:
+            return float(v)
+        except ValueError:
+            return v
+
+    with open(path, newline="") as f:
+        return [{k: value(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
 def _fmt(v):
     if v is None:
         return ""

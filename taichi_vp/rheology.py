@@ -145,6 +145,8 @@ def herschel_bulkley(mubar: float, yield_stress: float, n: float,
 
 
 FLUIDS = ("newtonian", "bingham", "dilatant", "pseudoplastic")
+# what a user's mix may be: the paper's four and Herschel-Bulkley, which contains them all
+MIX_FLUIDS = FLUIDS + ("herschel_bulkley",)
 
 
 def paper_fluid(name: str, mubar: float, yield_stress: float, n_dilatant: float = 1.2,
@@ -159,6 +161,44 @@ def paper_fluid(name: str, mubar: float, yield_stress: float, n_dilatant: float 
     if name == "pseudoplastic":
         return power_law(mubar, n_pseudoplastic)
     raise ValueError(f"unknown fluid {name!r}; use one of {FLUIDS}")
+
+
+def mix_fluid(name: str, mubar: float, yield_stress: float, n: "float | None" = None,
+              n_dilatant: float = 1.2, n_pseudoplastic: float = 0.8) -> Rheology:
+    """A user's fluid by kind (:data:`MIX_FLUIDS`): mubar (Pa s), Y (Pa, the von Mises yield
+    stress: Bingham and Herschel-Bulkley) and the index n (power laws: > 1 dilatant, < 1
+    pseudoplastic, defaults the paper's; Herschel-Bulkley: required). Raises ValueError on a
+    parameter the fluid cannot have."""
+    _check_positive("mubar", mubar)
+    _check_finite("yield stress", yield_stress)
+    if float(yield_stress) < 0:
+        raise ValueError(f"the yield stress must be >= 0 Pa, got {yield_stress!r}")
+    if n is not None:
+        _check_positive("n", n)
+    if name in ("newtonian", "bingham") and n not in (None, 1.0):
+        raise ValueError(f"a {name} fluid has n = 1; use herschel_bulkley for n = {n:g}")
+    if name in ("newtonian", "dilatant", "pseudoplastic") and float(yield_stress) > 0:
+        raise ValueError(f"a {name} fluid has no yield stress; use bingham or "
+                         f"herschel_bulkley")
+    if name == "dilatant":
+        n = n_dilatant if n is None else float(n)
+        if not n > 1:
+            raise ValueError(f"a dilatant fluid has n > 1, got {n:g}")
+        return power_law(mubar, n)
+    if name == "pseudoplastic":
+        n = n_pseudoplastic if n is None else float(n)
+        if not n < 1:
+            raise ValueError(f"a pseudoplastic fluid has n < 1, got {n:g}")
+        return power_law(mubar, n)
+    if name == "herschel_bulkley":
+        if n is None:
+            raise ValueError("a herschel_bulkley fluid needs its index n (--n)")
+        return herschel_bulkley(mubar, yield_stress, n)
+    if name == "newtonian":
+        return newtonian(mubar)
+    if name == "bingham":
+        return bingham(mubar, yield_stress)
+    raise ValueError(f"unknown fluid {name!r}; use one of {MIX_FLUIDS}")
 
 
 def _check_finite(name, value):

@@ -28,8 +28,8 @@ import numpy as np
 import taichi as ti
 
 from . import backend
-from .output import (History, write_json, write_particles, write_surface, write_cell_fields,
-                     write_pvd, save_checkpoint, load_checkpoint)
+from .output import (History, read_history, write_json, write_particles, write_surface,
+                     write_cell_fields, write_pvd, save_checkpoint, load_checkpoint)
 from .simulation import Scene, Simulation
 
 BASE_COLUMNS = ("frame", "t_s", "step", "dt_s", "fluid_volume_m3", "kinetic_energy_J",
@@ -39,14 +39,26 @@ PARTS = ("particles", "surface", "fields")
 
 def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         quiet: bool = False, extra_summary: "dict | None" = None, resume: bool = False,
-        stop_after_frame: "int | None" = None, surfaces: "bool | None" = None) -> dict:
+        stop_after_frame: "int | None" = None, surfaces: "bool | None" = None,
+        until_rest: "tuple[float, int] | None" = None, summarize=None) -> dict:
     """Run ``scene`` to its end time. ``measure(sim) -> dict`` adds columns to the history
     and final values to the summary; ``on_frame(sim, frame)`` is called at every frame
     (particles and grid fields are readable from ``sim``). ``resume``: continue from
     ``out/checkpoint.npz``. ``stop_after_frame``: stop there (as an interruption would).
     ``surfaces``: write the ``phi = 0`` surface frames (PyVista's marching cubes); default
     where PyVista imports (a machine without it still gets every other output).
+    ``until_rest = (speed, frames)``: stop once the largest particle speed has been below
+    ``speed`` (m/s) at ``frames`` frames in a row (the end time is then the cap); the
+    summary says ``stopped_at_rest`` and ``rest_time_s``, the first of those frames.
+    ``summarize(rows) -> dict``: more summary values from the frames' rows (each the
+    history's columns, t_s first), e.g. the time a spread reached 500 mm.
     Returns the summary."""
+    if until_rest is not None:
+        speed, count = until_rest
+        if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+            raise ValueError(f"the rest speed must be > 0 m/s, got {speed!r}")
+        if not (isinstance(count, int) and count >= 1):
+            raise ValueError(f"the rest frames must be a whole number >= 1, got {count!r}")
     t_start = time.perf_counter()
     if surfaces is None:
         surfaces = importlib.util.find_spec("pyvista") is not None
@@ -69,7 +81,10 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     extra0 = measure(sim) if measure else {}
     columns = list(BASE_COLUMNS) + list(extra0.keys())
     history = None
+    rows = []                      # every frame's row (a resumed run reads back its own)
     if out is not None:
+        if resume:
+            rows = read_history(os.path.join(out, "history.csv"))[:frame + 1]
         history = History(os.path.join(out, "history.csv"), columns,
                           keep_rows=frame + 1 if resume else 0)
     summary = {
@@ -120,17 +135,25 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
                        for k in range(frame + 1) for part in parts])
             history.add(r)
             save_checkpoint(ckpt, sim.state(), frame)
+        rows.append(r)
         if on_frame is not None:
             on_frame(sim, frame)
         sim.totals.time["output"] += time.perf_counter() - t0
         progress.frame(sim, r, frame)
         return r
 
+    def at_rest():
+        if until_rest is None or len(rows) < until_rest[1]:
+            return False
+        return all(float(r["max_speed_m_s"]) < until_rest[0] for r in rows[-until_rest[1]:])
+
     try:
         if not resume:
             row = write_frame()
         for k in range(frame + 1, n_frames + 1):
             if stop_after_frame is not None and frame >= stop_after_frame:
+                break
+            if at_rest():
                 break
             target = min(k * scene.frame_dt, scene.t_end)
             while sim.t < target - 1e-12 * max(1.0, target):
@@ -153,7 +176,12 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     progress.close()
     summary.update(_totals(sim, t_start))
     finished = sim.t >= scene.t_end - 1e-12 * max(1.0, scene.t_end)
-    summary["status"] = "finished" if finished else "stopped"
+    rest = at_rest()
+    summary["status"] = "finished" if finished or rest else "stopped"
+    if until_rest is not None:
+        summary["stopped_at_rest"] = rest
+        summary["rest_speed_m_s"] = float(until_rest[0])
+        summary["rest_time_s"] = float(rows[-until_rest[1]]["t_s"]) if rest else None
     summary["last_frame"] = frame
     if row is None:                      # resumed at the last frame: nothing left to do
         row = {"fluid_volume_m3": sim.volume(), "max_speed_m_s": sim.max_speed(),
@@ -170,6 +198,8 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     for k, v in row.items():
         if k not in BASE_COLUMNS and k not in summary:
             summary[k] = v
+    if summarize is not None:
+        summary.update(summarize(rows))
     if out is not None:
         write_json(os.path.join(out, "summary.json"), summary)
     return summary
@@ -315,11 +345,50 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
     p.add_argument("--volume-correction", type=float, default=0.5, metavar="BETA",
                    help="share of the fluid volume's error corrected per step, 0 to 1 "
                         "(default 0.5; 0 is off: docs/volume.md)")
+    p.add_argument("--until-rest", action="store_true",
+                   help="stop once the largest speed stays below --rest-speed for "
+                        "--rest-frames frames (--t-end is then the cap)")
+    p.add_argument("--rest-speed", type=float, default=0.005, metavar="M_S",
+                   help="the speed below which the fluid is at rest (m/s, default 0.005)")
+    p.add_argument("--rest-frames", type=int, default=3,
+                   help="frames in a row below the rest speed (default 3)")
     p.set_defaults(default_res=default_res)
     p.add_argument("--quiet", action="store_true", help="no progress bar or frame lines")
     p.add_argument("--no-surfaces", action="store_true",
                    help="skip the phi = 0 surface frames (skipped anyway without PyVista)")
     return p
+
+
+def add_mix_options(p, density: float, mubar: float, yield_stress: float) -> None:
+    """The user's mix: density, pseudo-viscosity, yield stress and index, defaults the
+    paper's (printed in the help); ``--fluid`` also takes herschel_bulkley."""
+    from .rheology import MIX_FLUIDS
+
+    for a in p._actions:
+        if a.dest == "fluid":
+            a.choices = MIX_FLUIDS
+    p.add_argument("--density", type=float, default=density,
+                   help=f"rho (kg/m^3, default {density:g})")
+    p.add_argument("--mubar", type=float, default=mubar,
+                   help=f"pseudo-viscosity mubar (Pa s; the plastic viscosity of a Bingham "
+                        f"fluid, the consistency K of a power law; default {mubar:g})")
+    p.add_argument("--yield-stress", type=float, default=None, metavar="Y",
+                   help=f"von Mises yield stress Y (Pa; tau_y = Y / sqrt 3) of a Bingham or "
+                        f"Herschel-Bulkley fluid (default {yield_stress:g}; 0 for the others)")
+    p.add_argument("--n", type=float, default=None,
+                   help="flow index (dilatant > 1, default 1.2; pseudoplastic < 1, default "
+                        "0.8; herschel_bulkley: required)")
+    p.set_defaults(default_yield_stress=yield_stress)
+
+
+def mix_from_args(args):
+    """(fluid, density) from :func:`add_mix_options`' options."""
+    from .rheology import mix_fluid
+
+    y = args.yield_stress
+    if y is None:
+        y = args.default_yield_stress if args.fluid in ("bingham", "herschel_bulkley") else 0.0
+    return mix_fluid(args.fluid, args.mubar, y, args.n), args.density
 
 
 # --quality presets: (resolution as a fraction of the paper's, rounded to an even count;
@@ -352,10 +421,31 @@ def common_overrides(args) -> dict:
                 solver=scene_solver(args.tol))
 
 
-def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
+def _user_error(message: str):
+    """A user's mistake: one line on stderr, exit code 2."""
+    sys.stderr.write(f"error: {message}\n")
+    sys.exit(2)
+
+
+def _writable(out: str) -> None:
+    """Make ``out`` and check a file can be written there (before anything is)."""
+    try:
+        os.makedirs(out, exist_ok=True)
+        probe = os.path.join(out, ".write_test")
+        with open(probe, "w") as f:
+            f.write("")
+        os.remove(probe)
+    except OSError as err:
+        _user_error(f"cannot write to the output directory {out}: "
+                    f"{err.strerror or err}")
+
+
+def scene_main(parser, argv, make_scene, measure, default_out: str, summarize=None) -> dict:
     """A scene script's main: parse (or, with ``--resume DIR``, re-read DIR's options), build
-    the scene with ``make_scene(args)``, run it, print the result. User mistakes, a NaN or
-    an interruption end with one line on stderr and a non-zero exit code."""
+    the scene with ``make_scene(args)``, run it, print the result. A user's mistake (a bad
+    option or parameter, an output directory that cannot be written) ends with one line on
+    stderr and exit code 2, before anything is written; a NaN or an interruption with exit
+    code 1. ``summarize(rows)``: see :func:`run`."""
     import json
 
     from .simulation import SceneError
@@ -369,7 +459,7 @@ def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
             with open(os.path.join(resume, "run.json")) as f:
                 stored = json.load(f)["argv"]
         except (OSError, ValueError, KeyError) as err:
-            sys.exit(f"error: cannot resume {resume}: {err}")
+            _user_error(f"cannot resume {resume}: {err}")
         args = parser.parse_args(stored + (["--quiet"] if args.quiet else []))
         apply_quality(args)
         out = resume
@@ -379,14 +469,22 @@ def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
     try:
         scene = make_scene(args)
     except (SceneError, ValueError, TypeError) as err:
-        sys.exit(f"error: {err}")
+        _user_error(str(err))
+    until_rest = None
+    if getattr(args, "until_rest", False):
+        if not (args.rest_speed > 0 and math.isfinite(args.rest_speed)):
+            _user_error(f"--rest-speed must be > 0 m/s, got {args.rest_speed!r}")
+        if args.rest_frames < 1:
+            _user_error(f"--rest-frames must be >= 1, got {args.rest_frames!r}")
+        until_rest = (float(args.rest_speed), int(args.rest_frames))
     if not resume:
-        os.makedirs(out, exist_ok=True)
+        _writable(out)
         write_json(os.path.join(out, "run.json"),
                    {"argv": [a for a in argv if a != "--quiet"], "scene": scene.name})
     try:
         summary = run(scene, out, measure=measure, quiet=args.quiet, resume=bool(resume),
-                      surfaces=False if args.no_surfaces else None)
+                      surfaces=False if args.no_surfaces else None, until_rest=until_rest,
+                      summarize=summarize)
     except KeyboardInterrupt:
         sys.exit(f"error: interrupted; the frames written so far are whole; continue with "
                  f"--resume {out}")
@@ -395,8 +493,9 @@ def scene_main(parser, argv, make_scene, measure, default_out: str) -> dict:
     except (FileNotFoundError, ValueError) as err:
         sys.exit(f"error: {err}")
     if not args.quiet:
-        keys = [k for k in ("slump_mm", "spread_mm", "height_final_m", "centre_of_mass_z_m")
-                if k in summary]
+        keys = [k for k in ("slump_mm", "spread_mm", "t500_s", "height_final_m",
+                            "centre_of_mass_z_m", "rest_time_s")
+                if summary.get(k) is not None]
         print(f"[{scene.name}] done: {summary['steps']} steps, {summary['wall_time_s']:.1f} s, "
               f"Newton {summary['newton_iterations_total']}, CG "
               f"{summary['cg_iterations_total']}, volume drift "

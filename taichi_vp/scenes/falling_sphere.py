@@ -15,7 +15,8 @@ spread_mm: diameter of the fluid's footprint), DIR/history.csv and DIR/frames/.
 import numpy as np
 
 import taichi_vp as vp
-from taichi_vp.runner import scene_parser, scene_main, common_overrides
+from taichi_vp.runner import (scene_parser, scene_main, common_overrides, add_mix_options,
+                              mix_from_args)
 from taichi_vp.shapes import Sphere
 
 DENSITY = 1000.0
@@ -25,15 +26,20 @@ RADIUS = 0.2
 CENTRE_Z = 0.5
 
 
-def build(fluid: str = "bingham", res: int = 50, t_end: float = 0.4, frame_dt: float = 0.02,
-          **overrides) -> vp.Scene:
+def build(fluid="bingham", res: int = 50, t_end: float = 0.4, frame_dt: float = 0.02, *,
+          density: float = DENSITY, label: "str | None" = None, **overrides) -> vp.Scene:
     """The quarter scene; ``res`` counts cells along the full 1 m box edge (even: the
-    quarter's edge is half of it, and the Scene says so otherwise)."""
+    quarter's edge is half of it, and the Scene says so otherwise). ``fluid``: a name of the
+    paper's four (its parameters) or a :class:`taichi_vp.Rheology` (the user's mix);
+    ``label``: the fluid's name in the scene's."""
+    if isinstance(fluid, str):
+        rheology, name = vp.paper_fluid(fluid, MUBAR, YIELD_STRESS), fluid
+    else:
+        rheology, name = fluid, label or fluid.name
     return vp.Scene(box=(0.5, 0.5, 1.0), resolution=int(res),
-                    shapes=Sphere((0.0, 0.0, CENTRE_Z), RADIUS),
-                    fluid=vp.paper_fluid(fluid, MUBAR, YIELD_STRESS), density=DENSITY,
-                    walls={"x-": "symmetry", "y-": "symmetry"}, t_end=t_end,
-                    frame_dt=frame_dt, name=f"sphere_{fluid}", **overrides)
+                    shapes=Sphere((0.0, 0.0, CENTRE_Z), RADIUS), fluid=rheology,
+                    density=density, walls={"x-": "symmetry", "y-": "symmetry"}, t_end=t_end,
+                    frame_dt=frame_dt, name=f"sphere_{name}", **overrides)
 
 
 def measure(sim) -> dict:
@@ -45,12 +51,23 @@ def measure(sim) -> dict:
             "spread_mm": 2000.0 * (float(np.hypot(x[:, 0], x[:, 1]).max()) + r)}
 
 
-def main(argv=None) -> dict:
+def parser():
+    """The scene's command line (its options are also what a sweep varies)."""
     p = scene_parser("Falling fluid sphere (quarter domain, the paper's parameters).", 50, 0.4,
                      0.02)
-    return scene_main(p, argv, lambda a: build(a.fluid, a.res, a.t_end, a.frame_dt,
-                                               **common_overrides(a)),
-                      measure, "runs/sphere_{fluid}")
+    add_mix_options(p, DENSITY, MUBAR, YIELD_STRESS)
+    return p
+
+
+def make_scene(a) -> vp.Scene:
+    """The Scene of parsed options (after apply_quality)."""
+    fluid, density = mix_from_args(a)
+    return build(fluid, a.res, a.t_end, a.frame_dt, density=density, label=a.fluid,
+                 **common_overrides(a))
+
+
+def main(argv=None) -> dict:
+    return scene_main(parser(), argv, make_scene, measure, "runs/sphere_{fluid}")
 
 
 if __name__ == "__main__":

@@ -14,37 +14,83 @@ speed) and DIR/frames/.
     python scenes/slump_test.py --fluid bingham --res 50 --t-end 0.8 --out runs/slump
 """
 
+import math
+
 import numpy as np
 
 import taichi_vp as vp
-from taichi_vp.runner import scene_parser, scene_main, common_overrides
+from taichi_vp.runner import (scene_parser, scene_main, common_overrides, add_mix_options,
+                              mix_from_args)
 from taichi_vp.shapes import ConeFrustum
 
 DENSITY = 3000.0
 MUBAR = 1000.0
 YIELD_STRESS = 1000.0
 CONE = dict(r_bottom=0.10, r_top=0.05, height=0.30)
+# the standard cones, (height, bottom diameter, top diameter) in m
+CONES = {
+    "abrams": (0.300, 0.200, 0.100),      # EN 12350-2 / ASTM C143, concrete
+    "hagermann": (0.060, 0.100, 0.070),   # EN 1015-3 mortar cone
+    "kantro": (0.057, 0.038, 0.019),      # mini-slump cone, cement paste
+}
+FLOORS = ("free_slip", "no_slip")
+T500_MM = 500.0      # the slump-flow spread whose time is T500 (EN 12350-8)
 
 
-def build(fluid: str = "bingham", res: int = 50, t_end: float = 0.8, frame_dt: float = 0.02,
-          domain: str = "quarter", **overrides) -> vp.Scene:
-    """The scene; ``overrides`` are any further Scene keywords (cfl, solver, ...)."""
+def cone_dims(cone) -> tuple:
+    """(height, bottom diameter, top diameter) in m of a cone name or a 3-tuple (m)."""
+    if isinstance(cone, str):
+        if cone not in CONES:
+            raise vp.SceneError(f"unknown cone {cone!r}; use one of {', '.join(CONES)} or "
+                                f"explicit dimensions")
+        return CONES[cone]
+    dims = tuple(float(v) for v in cone)
+    if len(dims) != 3 or not all(math.isfinite(v) and v > 0 for v in dims):
+        raise vp.SceneError(f"a cone is (height, bottom diameter, top diameter) > 0 m, "
+                            f"got {cone!r}")
+    return dims
+
+
+def build(fluid="bingham", res: int = 50, t_end: float = 0.8, frame_dt: float = 0.02,
+          domain: str = "quarter", *, density: float = DENSITY, cone="abrams",
+          floor: str = "free_slip", box: "float | None" = None, label: "str | None" = None,
+          **overrides) -> vp.Scene:
+    """The scene. ``fluid``: a name of the paper's four (its parameters) or a
+    :class:`taichi_vp.Rheology` (the user's mix); ``cone``: a name of :data:`CONES` or
+    (height, bottom diameter, top diameter) in m; ``floor``: ``free_slip`` (the paper's) or
+    ``no_slip``; ``box``: the quarter box's edge (m; default 2.5 bottom diameters, at least
+    1.25 heights: the paper's 0.5 m for the Abrams cone); ``label``: the fluid's name in
+    the scene's (default the fluid's). ``overrides`` are any further Scene keywords (cfl,
+    solver, ...)."""
+    height, d_bottom, d_top = cone_dims(cone)
+    if floor not in FLOORS:
+        raise vp.SceneError(f"floor must be one of {FLOORS}, got {floor!r}")
+    edge = max(2.5 * d_bottom, 1.25 * height) if box is None else float(box)
+    if not (math.isfinite(edge) and edge > 0.5 * d_bottom and edge > height):
+        raise vp.SceneError(f"the box edge {edge!r} m must hold the cone (height {height:g} "
+                            f"m, bottom radius {0.5 * d_bottom:g} m)")
     if domain == "quarter":
-        box, axis = (0.5, 0.5, 0.5), (0.0, 0.0)
+        size, axis = (edge, edge, edge), (0.0, 0.0)
         walls = {"x-": "symmetry", "y-": "symmetry"}
     elif domain == "half":
-        box, axis = (1.0, 0.5, 0.5), (0.5, 0.0)
+        size, axis = (2 * edge, edge, edge), (edge, 0.0)
         walls = {"y-": "symmetry"}
     else:
         raise vp.SceneError(f"domain must be 'quarter' or 'half', got {domain!r}")
-    # res counts cells along the quarter box's edge (0.5 m) in both domains
+    walls["z-"] = floor
+    if isinstance(fluid, str):
+        rheology, name = vp.paper_fluid(fluid, MUBAR, YIELD_STRESS), fluid
+    else:
+        rheology, name = fluid, label or fluid.name
+    # res counts cells along the quarter box's edge in both domains
     cells_longest = int(res) * (2 if domain == "half" else 1)
-    scene = vp.Scene(box=box, resolution=cells_longest,
-                     shapes=ConeFrustum((axis[0], axis[1], 0.0), **CONE),
-                     fluid=vp.paper_fluid(fluid, MUBAR, YIELD_STRESS), density=DENSITY,
-                     walls=walls, t_end=t_end, frame_dt=frame_dt, name=f"slump_{fluid}",
-                     **overrides)
+    scene = vp.Scene(box=size, resolution=cells_longest,
+                     shapes=ConeFrustum((axis[0], axis[1], 0.0), 0.5 * d_bottom, 0.5 * d_top,
+                                        height),
+                     fluid=rheology, density=density, walls=walls, t_end=t_end,
+                     frame_dt=frame_dt, name=f"slump_{name}", **overrides)
     scene.axis = axis
+    scene.cone = (height, d_bottom, d_top)
     return scene
 
 
@@ -62,12 +108,62 @@ def measure(sim) -> dict:
             "top_m": top}
 
 
-def main(argv=None) -> dict:
-    p = scene_parser("Slump test (quarter cone, the paper's parameters).", 50, 0.8, 0.02)
+def summarize(rows) -> dict:
+    """From the frames: t500_s, the time the spread first reached 500 mm (linear between
+    frames; None if it did not: the slump-flow test's T500), and the final spread."""
+    t500 = None
+    for a, b in zip(rows, rows[1:]):
+        sa, sb = float(a["spread_mm"]), float(b["spread_mm"])
+        if sa < T500_MM <= sb:
+            ta, tb = float(a["t_s"]), float(b["t_s"])
+            t500 = ta + (T500_MM - sa) / (sb - sa) * (tb - ta)
+            break
+    out = {"t500_s": t500}
+    if rows:
+        out["spread_final_mm"] = float(rows[-1]["spread_mm"])
+        out["slump_final_mm"] = float(rows[-1]["slump_mm"])
+    return out
+
+
+def _cone_arg(text):
+    if text in CONES:
+        return text
+    try:
+        dims = [float(v) / 1000.0 for v in text.split(",")]
+    except ValueError:
+        dims = []
+    if len(dims) != 3:
+        raise __import__("argparse").ArgumentTypeError(
+            f"{text!r} is not a cone: use {', '.join(CONES)} or HEIGHT,BOTTOM,TOP in mm")
+    return tuple(dims)
+
+
+def parser():
+    """The scene's command line (its options are also what a sweep varies)."""
+    p = scene_parser("Slump test (quarter cone; the paper's parameters by default).", 50, 0.8,
+                     0.02)
     p.add_argument("--domain", choices=("quarter", "half"), default="quarter")
-    return scene_main(p, argv, lambda a: build(a.fluid, a.res, a.t_end, a.frame_dt, a.domain,
-                                               **common_overrides(a)),
-                      measure, "runs/slump_{fluid}")
+    add_mix_options(p, DENSITY, MUBAR, YIELD_STRESS)
+    p.add_argument("--cone", type=_cone_arg, default="abrams",
+                   help=f"{', '.join(CONES)} (300/200/100, 60/100/70, 57/38/19 mm: height, "
+                        f"bottom and top diameter) or HEIGHT,BOTTOM,TOP in mm")
+    p.add_argument("--floor", choices=FLOORS, default="free_slip",
+                   help="the base plate (default free_slip, the paper's)")
+    p.add_argument("--box", type=float, default=None,
+                   help="the quarter box's edge (m; default 2.5 bottom diameters)")
+    return p
+
+
+def make_scene(a) -> vp.Scene:
+    """The Scene of parsed options (after apply_quality)."""
+    fluid, density = mix_from_args(a)
+    return build(fluid, a.res, a.t_end, a.frame_dt, a.domain, density=density, cone=a.cone,
+                 floor=a.floor, box=a.box, label=a.fluid, **common_overrides(a))
+
+
+def main(argv=None) -> dict:
+    return scene_main(parser(), argv, make_scene, measure, "runs/slump_{fluid}",
+                      summarize=summarize)
 
 
 if __name__ == "__main__":
