@@ -8,6 +8,10 @@
     taichi-vp sweep SCENE --out DIR [--grid NAME=V1,V2 ...] [--points FILE]
                           [--set NAME=VALUE ...] [--workers N] [--scheduler ADDRESS]
                                             parameter sets of a scene on Dask (taichi_vp.sweep)
+    taichi-vp chart SWEEP_DIR [--out FILE]  the slump chart of a slump-test sweep
+    taichi-vp calibrate --slump MM [--spread MM] [--t500 S] --out DIR [...]
+                                            yield stress (and viscosity) from a measured
+                                            slump test (taichi_vp.calibrate)
     taichi-vp info                          versions, backends, devices
 
 A user's mistake (unknown scene or option, impossible parameter, missing run directory) ends
@@ -87,6 +91,26 @@ def cmd_sweep(args, rest):
         _fail(str(err))
 
 
+def cmd_chart(args, rest):
+    from . import chart
+
+    if rest:
+        _fail(f"unrecognized arguments: {' '.join(rest)}")
+    try:
+        print(chart.chart(args.sweep_dir, args.out))
+    except chart.ChartError as err:
+        _fail(str(err))
+
+
+def cmd_calibrate(args, rest):
+    from . import calibrate
+
+    try:
+        calibrate.main(args, rest)
+    except calibrate.CalibrationError as err:
+        _fail(str(err))
+
+
 def cmd_info(args, rest):
     import numpy
     import taichi as ti
@@ -157,6 +181,38 @@ def parser():
                    help="a running Dask scheduler (tcp://host:8786) instead of a local "
                         "cluster")
     w.add_argument("--quiet", action="store_true")
+    h = sub.add_parser("chart", help="slump and spread of a slump-test sweep against the "
+                       "dimensionless yield stress, with the slice and pancake models")
+    h.add_argument("sweep_dir")
+    h.add_argument("--out", default=None, help="PNG (default SWEEP_DIR/slump_chart.png)")
+    k = sub.add_parser("calibrate", help="the yield stress (and plastic viscosity) that "
+                       "reproduce a measured slump (spread, T500)")
+    k.add_argument("--slump", type=float, required=True, metavar="MM",
+                   help="the measured slump (mm)")
+    k.add_argument("--slump-error", type=float, default=5.0, metavar="MM",
+                   help="its uncertainty (mm, default 5)")
+    k.add_argument("--spread", type=float, default=None, metavar="MM",
+                   help="the measured final spread, the base's diameter (mm)")
+    k.add_argument("--spread-error", type=float, default=10.0, metavar="MM")
+    k.add_argument("--t500", type=float, default=None, metavar="S",
+                   help="the time the spread took to reach 500 mm (s): the viscosity too")
+    k.add_argument("--t500-error", type=float, default=0.2, metavar="S")
+    k.add_argument("--density", type=float, default=2400.0, help="rho (kg/m^3, default 2400)")
+    k.add_argument("--mubar", type=float, default=50.0,
+                   help="the plastic viscosity to assume without --t500 (Pa s, default 50)")
+    k.add_argument("--cone", default="abrams",
+                   help="abrams, hagermann, kantro or HEIGHT,BOTTOM,TOP in mm")
+    k.add_argument("--floor", choices=("free_slip", "no_slip"), default="free_slip")
+    k.add_argument("--quality", choices=("draft", "paper", "fine"), default="draft",
+                   help="the runs' preset (default draft: docs/calibrate.md)")
+    k.add_argument("--max-time", type=float, default=5.0,
+                   help="each run's time cap (s, default 5)")
+    k.add_argument("--rest-speed", type=float, default=0.01,
+                   help="the speed that counts as at rest (m/s, default 0.01)")
+    k.add_argument("--out", required=True, help="directory for the runs and calibration.json")
+    k.add_argument("--workers", type=int, default=None)
+    k.add_argument("--scheduler", default=None, metavar="ADDRESS")
+    k.add_argument("--quiet", action="store_true")
     sub.add_parser("info", help="versions, backends and devices")
     return p
 
@@ -175,6 +231,7 @@ def main(argv=None):
         sys.exit(2)
     try:
         {"run": cmd_run, "render": cmd_render, "compare": cmd_compare, "sweep": cmd_sweep,
+         "chart": cmd_chart, "calibrate": cmd_calibrate,
          "info": cmd_info}[args.command](args, rest)
     except KeyboardInterrupt:
         _fail("interrupted", 130)

@@ -110,6 +110,7 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         "resumed_at_frame": frame if resume else None,
         "surface_frames": "written" if surfaces else "skipped" + why,
     }
+    summary.update(getattr(scene, "info", {}))      # what a scene says of itself
     if extra_summary:
         summary.update(extra_summary)
     n_frames = max(1, math.ceil(scene.t_end / scene.frame_dt - 1e-9))

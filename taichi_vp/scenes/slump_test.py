@@ -90,7 +90,8 @@ def build(fluid="bingham", res: int = 50, t_end: float = 0.8, frame_dt: float = 
                      fluid=rheology, density=density, walls=walls, t_end=t_end,
                      frame_dt=frame_dt, name=f"slump_{name}", **overrides)
     scene.axis = axis
-    scene.cone = (height, d_bottom, d_top)
+    scene.info = {"cone_height_m": height, "cone_bottom_diameter_m": d_bottom,
+                  "cone_top_diameter_m": d_top, "floor": floor}
     return scene
 
 

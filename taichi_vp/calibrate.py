@@ -1,0 +1,287 @@
+"""``taichi-vp calibrate``: from a measured slump (and spread, and T500) to the yield stress
+(and the plastic viscosity) that reproduce it, with an uncertainty.
+
+    taichi-vp calibrate --slump 180 --spread 420 --density 2350 --out cal/mix1
+    taichi-vp calibrate --slump 270 --spread 640 --t500 1.6 --density 2300 --out cal/scc
+
+The slump test runs to rest (the cone lifted at once) on the sweep machinery
+(:mod:`taichi_vp.sweep`, Dask), in three stages:
+
+1. **Yield stress**: a coarse sweep of Y, log-spaced over Y/(rho g H) from 0.005 to 0.8 (the
+   slump's whole range), at the viscosity given (``--mubar``, default 50 Pa s), then a finer
+   one of three points around the best. The misfit is
+   ``chi2(Y) = ((S(Y) - S_m)/dS)^2 + ((D(Y) - D_m)/dD)^2`` (slump S and spread D, the
+   spread only when measured; dS, dD the measurement's uncertainty, default 5 and 10 mm),
+   with S and D interpolated piecewise-linearly in log Y between the runs. The estimate is
+   its minimum; the uncertainty is where chi2 rises by 1 (the measurement's), added in
+   quadrature to the change of the estimate from the coarse to the fine stage (the
+   interpolation's).
+2. **Plastic viscosity** (only with ``--t500``): at that Y, a sweep of mubar, log-spaced from
+   5 to 500 Pa s, then three points around the best; misfit ((T500 - T_m)/dT)^2 (dT default
+   0.2 s), interpolated in log mubar.
+3. With the viscosity found, stage 1's finer sweep is run again at it (the final slump
+   depends on it a little when the concrete is still moving at the cap).
+
+Each stage's runs are a sweep in OUT/stage_K (resumable: the same command again reruns
+nothing finished); OUT/calibration.json holds the result, every run and its misfit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+from .slump_models import G
+
+
+class CalibrationError(ValueError):
+    """A calibration that cannot be done: the message says why."""
+
+
+def _interp_min(x, cols, targets, sigmas, dense: int = 2001):
+    """The x (log scale) minimising chi2 of piecewise-linear columns against targets; returns
+    (x_best, x_lo, x_hi, chi2_min) with [x_lo, x_hi] where chi2 <= chi2_min + 1."""
+    order = np.argsort(x)
+    x = np.asarray(x, dtype=float)[order]
+    xs = np.linspace(x[0], x[-1], dense)
+    chi2 = np.zeros_like(xs)
+    for col, t, s in zip(cols, targets, sigmas):
+        y = np.asarray(col, dtype=float)[order]
+        chi2 += ((np.interp(xs, x, y) - t) / s) ** 2
+    k = int(np.argmin(chi2))
+    ok = chi2 <= chi2[k] + 1.0
+    # the connected interval around the minimum
+    lo = k
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    hi = k
+    while hi < len(xs) - 1 and ok[hi + 1]:
+        hi += 1
+    return float(xs[k]), float(xs[lo]), float(xs[hi]), float(chi2[k])
+
+
+def _grid(lo, hi, n):
+    return [float(v) for v in np.geomspace(lo, hi, n)]
+
+
+def _around(x_best, x_all, n=3):
+    """n log-spaced values between the neighbours of x_best among the values run."""
+    xs = sorted(set(x_all))
+    below = max([v for v in xs if v < x_best], default=x_best / 2.0)
+    above = min([v for v in xs if v > x_best], default=x_best * 2.0)
+    lo = math.exp(0.5 * (math.log(below) + math.log(x_best)))
+    hi = math.exp(0.5 * (math.log(above) + math.log(x_best)))
+    return _grid(lo, hi, n)
+
+
+def check_measured(measured: dict, cone_height: float) -> list:
+    """The misfit's targets [(name, value, uncertainty)]; a measurement that cannot be is
+    a CalibrationError."""
+    if measured.get("slump_mm") is None:
+        raise CalibrationError("a calibration needs the measured slump (--slump)")
+    targets = [("slump_mm", measured["slump_mm"], measured.get("slump_mm_error", 5.0))]
+    if measured.get("spread_mm") is not None:
+        targets.append(("spread_mm", measured["spread_mm"],
+                        measured.get("spread_mm_error", 10.0)))
+    for name, value, err in targets:
+        if not (math.isfinite(value) and value >= 0 and err > 0):
+            raise CalibrationError(f"the measured {name} must be >= 0 with an uncertainty "
+                                   f"> 0, got {value!r} +- {err!r}")
+    if measured["slump_mm"] >= 1000.0 * cone_height:
+        raise CalibrationError(f"a slump of {measured['slump_mm']:g} mm is more than the "
+                               f"cone's height ({1000 * cone_height:g} mm)")
+    t = measured.get("t500_s")
+    if t is not None and not (math.isfinite(t) and t > 0
+                              and measured.get("t500_s_error", 0.2) > 0):
+        raise CalibrationError(f"the measured T500 must be > 0 s, got {t!r}")
+    return targets
+
+
+def calibrate(measured: dict, evaluate, *, density: float, cone_height: float,
+              mubar: float = 50.0, coarse: int = 6, fine: int = 3,
+              y_range=(0.005, 0.8), mubar_range=(5.0, 500.0)) -> dict:
+    """The calibration of the module doc, with ``evaluate(stage, points) -> rows`` running
+    the points (dicts with ``yield_stress`` and ``mubar``) and returning each run's summary
+    values (``slump_mm``, ``spread_mm``, ``t500_s``). ``measured``: ``slump_mm`` and the
+    optional ``spread_mm``, ``t500_s``, and their uncertainties ``*_error``."""
+    targets = check_measured(measured, cone_height)
+    scale = density * G * cone_height
+    runs = []
+
+    def stage(k, points, minimum=2):
+        rows = evaluate(k, points)
+        for p, r in zip(points, rows):
+            runs.append({"stage": k, **p, **{key: r.get(key) for key in
+                                              ("status", "error", "slump_mm", "spread_mm",
+                                               "t500_s", "stopped_at_rest", "t_reached_s")}})
+        good = [(p, r) for p, r in zip(points, rows) if r.get("status") == "finished"]
+        if len(good) < minimum:
+            errors = "; ".join(str(r.get("error")) for r in rows if r.get("error"))
+            raise CalibrationError(f"stage {k}: {len(good)} of {len(rows)} runs finished "
+                                   f"({errors or 'no error recorded'})")
+        return good
+
+    def fit_y(rows):
+        ly = [math.log(p["yield_stress"]) for p, _ in rows]
+        cols = [[r[name] for _, r in rows] for name, _, _ in targets]
+        best, lo, hi, chi2 = _interp_min(ly, cols, [t for _, t, _ in targets],
+                                         [e for _, _, e in targets])
+        return math.exp(best), math.exp(lo), math.exp(hi), chi2
+
+    def local(k, name, centre, fixed, fit):
+        """Three runs at centre / 1.25, centre, centre * 1.25 of ``name`` (the others
+        fixed), one more beyond if the fit's best lies at an edge; the (point, row) pairs."""
+        values = [centre / 1.25, centre, centre * 1.25]
+        rows = stage(k, [{**fixed, name: v} for v in values])
+        try:
+            best = fit(rows)[0]
+        except (ValueError, IndexError):
+            return rows
+        if best <= values[0] * 1.0001 or best >= values[-1] * 0.9999:
+            edge = values[0] / 1.5 if best <= values[0] * 1.0001 else values[-1] * 1.5
+            rows = rows + stage(k + 1, [{**fixed, name: edge}], minimum=1)
+        return rows
+
+    def y_stages(k0, mu):
+        coarse_pts = [{"yield_stress": y, "mubar": mu}
+                      for y in _grid(y_range[0] * scale, y_range[1] * scale, coarse)]
+        rows = stage(k0, coarse_pts)
+        y0, _, _, _ = fit_y(rows)
+        fine_pts = [{"yield_stress": y, "mubar": mu}
+                    for y in _around(y0, [p["yield_stress"] for p in coarse_pts], fine)]
+        rows = rows + stage(k0 + 1, fine_pts)
+        y1, lo, hi, chi2 = fit_y(rows)
+        return y0, y1, lo, hi, chi2, [p["yield_stress"] for p in fine_pts]
+
+    y0, y1, lo, hi, chi2, y_fine = y_stages(1, mubar)
+    result = {"measured": measured, "density_kg_m3": density, "cone_height_m": cone_height}
+    mu_out = None
+    if measured.get("t500_s") is not None:
+        t_m, t_err = measured["t500_s"], measured.get("t500_s_error", 0.2)
+        if not (t_m > 0 and t_err > 0):
+            raise CalibrationError(f"the measured T500 must be > 0 s, got {t_m!r}")
+        pts = [{"yield_stress": y1, "mubar": m} for m in _grid(*mubar_range, 5)]
+        rows = [(p, r) for p, r in stage(3, pts) if r.get("t500_s") is not None]
+        if len(rows) < 2:
+            raise CalibrationError(f"at Y = {y1:.3g} Pa the runs do not reach 500 mm (the "
+                                   f"measured spread and T500 disagree with the slump?)")
+
+        def fit_mu(rows):
+            rows = [(p, r) for p, r in rows if r.get("t500_s") is not None]
+            if len(rows) < 2:
+                raise ValueError("fewer than two runs reached 500 mm")
+            lm = [math.log(p["mubar"]) for p, _ in rows]
+            b, l, h, c = _interp_min(lm, [[r["t500_s"] for _, r in rows]], [t_m], [t_err])
+            return math.exp(b), math.exp(l), math.exp(h), c
+
+        m0, _, _, _ = fit_mu(rows)
+        more = [(p, r) for p, r in stage(4, [{"yield_stress": y1, "mubar": m} for m in
+                                             _around(m0, [p["mubar"] for p, _ in rows])])
+                if r.get("t500_s") is not None]
+        m1, mlo, mhi, mchi2 = fit_mu(rows + more)
+        # the final spread and slump depend on the viscosity too (a thin mix overshoots):
+        # alternate a fine Y sweep at the viscosity found and a fine mubar sweep at that Y
+        # until neither moves by more than 3 % (at most three rounds)
+        k = 5
+        for _ in range(3):
+            y_prev, m_prev = y1, m1
+            rows_y = local(k, "yield_stress", y1, {"mubar": m1}, fit_y)
+            y2, lo, hi, chi2 = fit_y(rows_y)
+            rows_m = [(p, r) for p, r in local(k + 2, "mubar", m1, {"yield_stress": y2},
+                                               fit_mu) if r.get("t500_s") is not None]
+            if len(rows_m) >= 2:
+                m1, mlo, mhi, mchi2 = fit_mu(rows_m)
+            y0, y1 = y1, y2
+            k += 4
+            if abs(math.log(y1 / y_prev)) < 0.03 and abs(math.log(m1 / m_prev)) < 0.03:
+                break
+        interp = abs(math.log(m1 / m_prev))
+        meas = 0.5 * (math.log(mhi) - math.log(mlo))
+        mu_out = m1
+        result["mubar_Pa_s"] = m1
+        result["mubar_uncertainty"] = math.hypot(interp, meas)   # relative (log)
+        result["mubar_range_Pa_s"] = [mlo, mhi]
+    interp = abs(math.log(y1) - math.log(y0))
+    meas = 0.5 * (math.log(hi) - math.log(lo))
+    result.update({
+        "yield_stress_Pa": y1,
+        "yield_stress_uncertainty": math.hypot(interp, meas),      # relative (log)
+        "yield_stress_range_Pa": [lo, hi],
+        "dimensionless_yield_stress": y1 / scale,
+        "chi2": chi2,
+        "mubar_used_Pa_s": mu_out if mu_out is not None else mubar,
+        "runs": runs,
+    })
+    return result
+
+
+def sweep_evaluator(out: str, base_argv: dict, scheduler=None, workers=None, quiet=False):
+    """``evaluate`` for :func:`calibrate`: each stage a sweep of the slump scene in
+    OUT/stage_K, the points' Y and mubar added to ``base_argv`` (scene options)."""
+    from . import sweep
+
+    def evaluate(k, points):
+        if not points:
+            return []
+        pts = [{**base_argv, "yield-stress": f"{p['yield_stress']:.6g}",
+                "mubar": f"{p['mubar']:.6g}"} for p in points]
+        return sweep.sweep("slump", pts, os.path.join(out, f"stage_{k}"), scheduler,
+                           workers, quiet)
+    return evaluate
+
+
+def main(args, rest) -> None:
+    """``taichi-vp calibrate`` (see :mod:`taichi_vp.cli`)."""
+    from .scenes.slump_test import cone_dims, _cone_arg
+    from . import sweep
+
+    if rest:
+        raise CalibrationError(f"unrecognized arguments: {' '.join(rest)}")
+    try:
+        cone = cone_dims(_cone_arg(args.cone))
+    except Exception as err:
+        raise CalibrationError(str(err))
+    for name in ("density", "mubar"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise CalibrationError(f"--{name} must be > 0, got {v!r}")
+    measured = {"slump_mm": args.slump, "slump_mm_error": args.slump_error,
+                "spread_mm": args.spread, "spread_mm_error": args.spread_error,
+                "t500_s": args.t500, "t500_s_error": args.t500_error}
+    check_measured(measured, cone[0])
+    for name in ("max_time", "rest_speed"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise CalibrationError(f"--{name.replace('_', '-')} must be > 0, got {v!r}")
+    sweep._check_writable(args.out)
+    base = {"fluid": "bingham", "density": f"{args.density:g}", "cone": args.cone,
+            "floor": args.floor, "quality": args.quality, "t-end": f"{args.max_time:g}",
+            "frame-dt": "0.05", "until-rest": "", "rest-speed": f"{args.rest_speed:g}"}
+    try:
+        os.makedirs(args.out, exist_ok=True)
+    except OSError as err:
+        raise CalibrationError(f"cannot write to the output directory {args.out}: "
+                               f"{err.strerror or err}")
+    t0 = time.perf_counter()
+    try:
+        result = calibrate(measured, sweep_evaluator(args.out, base, args.scheduler,
+                                                     args.workers, args.quiet),
+                           density=args.density, cone_height=cone[0], mubar=args.mubar)
+    except sweep.SweepError as err:
+        raise CalibrationError(str(err))
+    result["wall_time_s"] = time.perf_counter() - t0
+    result["options"] = base
+    with open(os.path.join(args.out, "calibration.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    line = (f"yield stress Y = {result['yield_stress_Pa']:.4g} Pa "
+            f"(+- {100 * result['yield_stress_uncertainty']:.0f} %; tau_y = "
+            f"{result['yield_stress_Pa'] / math.sqrt(3):.4g} Pa)")
+    if "mubar_Pa_s" in result:
+        line += (f", plastic viscosity {result['mubar_Pa_s']:.3g} Pa s "
+                 f"(+- {100 * result['mubar_uncertainty']:.0f} %)")
+    print(f"{line}; {len(result['runs'])} runs, {result['wall_time_s']:.0f} s; "
+          f"{os.path.join(args.out, 'calibration.json')}")

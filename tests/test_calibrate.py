@@ -1,0 +1,124 @@
+"""Calibration (taichi_vp.calibrate): its stages, misfit and uncertainty on analytical
+stand-ins for the runs (the slice model of the slump, a T500 law), so that what it finds can
+be checked exactly; the end-to-end run on simulations is the slow test and docs/calibrate.md."""
+
+import math
+
+import pytest
+
+from taichi_vp import calibrate as cal
+from taichi_vp.slump_models import pancake_spread, slice_slump
+
+RHO, H, RT, RB = 2400.0, 0.3, 0.05, 0.1
+VOLUME = math.pi * H / 3 * (RB * RB + RB * RT + RT * RT)
+
+
+def _t500(y, mu):
+    """A stand-in for the slump flow's T500 (s): more viscous, slower; stiffer, slower."""
+    return 0.05 * mu ** 0.8 * (1.0 + y / 500.0)
+
+
+def _evaluate(calls):
+    def evaluate(stage, points):
+        calls.append((stage, len(points)))
+        rows = []
+        for p in points:
+            y, mu = p["yield_stress"], p["mubar"]
+            rows.append({"status": "finished",
+                         "slump_mm": 1000 * slice_slump(y, H, RT, RB, RHO),
+                         "spread_mm": 1000 * pancake_spread(y, VOLUME, RHO),
+                         "t500_s": _t500(y, mu)})
+        return rows
+    return evaluate
+
+
+@pytest.mark.parametrize("y_true", [150.0, 850.0, 2600.0])
+def test_calibration_recovers_a_yield_stress_between_its_grid_points(y_true):
+    """A 'measured' slump made at a Y more than 10 % from every point of the coarse grid:
+    the two stages find it within 2 % (the piecewise-linear interpolation between runs),
+    and the true value lies within the stated uncertainty."""
+    slump = 1000 * slice_slump(y_true, H, RT, RB, RHO)
+    calls = []
+    r = cal.calibrate({"slump_mm": slump}, _evaluate(calls), density=RHO, cone_height=H)
+    assert [c[0] for c in calls] == [1, 2] and calls[0][1] == 6 and calls[1][1] == 3
+    assert all(abs(p["yield_stress"] / y_true - 1) > 0.1 for p in r["runs"] if p["stage"] == 1)
+    err = abs(math.log(r["yield_stress_Pa"] / y_true))
+    assert err < 0.02
+    assert err <= r["yield_stress_uncertainty"] + 1e-12
+
+
+def test_calibration_with_t500_recovers_the_viscosity_too():
+    y_true, mu_true = 300.0, 37.0
+    measured = {"slump_mm": 1000 * slice_slump(y_true, H, RT, RB, RHO),
+                "spread_mm": 1000 * pancake_spread(y_true, VOLUME, RHO),
+                "t500_s": _t500(y_true, mu_true)}
+    calls = []
+    r = cal.calibrate(measured, _evaluate(calls), density=RHO, cone_height=H)
+    assert [c[0] for c in calls][:5] == [1, 2, 3, 4, 5]
+    assert abs(r["yield_stress_Pa"] / y_true - 1) < 0.03
+    assert abs(r["mubar_Pa_s"] / mu_true - 1) < 0.05
+
+
+@pytest.mark.parametrize("measured, match", [
+    ({"slump_mm": 400.0}, "more than the cone's height"),
+    ({"slump_mm": -3.0}, "must be >= 0"),
+    ({"spread_mm": 400.0}, "needs the measured slump"),
+])
+def test_impossible_measurements_are_refused(measured, match):
+    with pytest.raises(cal.CalibrationError, match=match):
+        cal.calibrate(measured, _evaluate([]), density=RHO, cone_height=H)
+
+
+BASE = {"fluid": "bingham", "density": "2400", "quality": "draft", "t-end": "5",
+        "frame-dt": "0.05", "until-rest": "", "rest-speed": "0.01"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("y_true, mu_true, with_t500", [(850.0, 50.0, False),
+                                                         (380.0, 40.0, True)])
+def test_calibration_recovers_a_simulated_mix(tmp_path, y_true, mu_true, with_t500):
+    """The 'measurement' is a draft run of the slump test to rest with parameters off the
+    calibration's grids (Y 14 % and 29 % from its nearest coarse point, mubar 40 Pa s
+    between 16 and 50): calibrating on its slump and spread finds Y within 10 %, and with
+    its T500 (a slump flow past 500 mm) also mubar within 25 % (docs/calibrate.md)."""
+    from taichi_vp import sweep
+
+    truth = sweep.sweep("slump", [{**BASE, "yield-stress": f"{y_true:g}",
+                                   "mubar": f"{mu_true:g}"}], str(tmp_path / "truth"),
+                        workers=1, quiet=True)[0]
+    assert truth["status"] == "finished"
+    measured = {"slump_mm": truth["slump_mm"], "spread_mm": truth["spread_mm"]}
+    if with_t500:
+        assert truth.get("t500_s") is not None
+        measured["t500_s"] = truth["t500_s"]
+    r = cal.calibrate(measured, cal.sweep_evaluator(str(tmp_path / "cal"), BASE, workers=2,
+                                                    quiet=True),
+                      density=2400.0, cone_height=0.3, mubar=50.0)
+    print(f"Y {r['yield_stress_Pa']:.4g} Pa (true {y_true:g}, +- "
+          f"{100 * r['yield_stress_uncertainty']:.1f} %)",
+          f"mubar {r.get('mubar_Pa_s')} (true {mu_true:g})", f"{len(r['runs'])} runs")
+    assert abs(r["yield_stress_Pa"] / y_true - 1) < 0.10
+    if with_t500:
+        assert abs(r["mubar_Pa_s"] / mu_true - 1) < 0.25
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--slump", "320"], "more than the cone's height"),
+    (["--slump", "100", "--t500", "-1"], "T500 must be > 0"),
+    (["--slump", "100", "--cone", "kantor"], "is not a cone"),
+    (["--slump", "100", "--density", "0"], "--density must be > 0"),
+])
+def test_bad_calibrations_are_one_line_with_exit_code_2(tmp_path, args, match):
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = tmp_path / "cal"
+    done = subprocess.run([sys.executable, "-m", "taichi_vp", "calibrate", *args, "--out",
+                           str(out)], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 2, done.stderr
+    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], lines
+    assert not out.exists()
