@@ -50,7 +50,8 @@ def cmd_run(args, rest):
         module = load(args.scene)
     except KeyError as err:
         _fail(err.args[0])
-    module.main(rest)
+    code = module.main(rest)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 def cmd_render(args, rest):

@@ -11,7 +11,7 @@ flag, as ``until-rest=``). Every point is checked before anything runs or is wri
 unknown option, a value of the wrong type or a mix the fluid cannot have is a one-line error
 with exit code 2.
 
-Each point runs as one task on a Dask cluster, in the scene's own ``main`` (so each point's
+Each point runs as one task on a Dask cluster, in the scene's own ``run_cli`` (so each point's
 directory, ``OUT/points/NAME``, is what ``taichi-vp run`` writes: summary.json, history.csv,
 frames). By default the cluster is a ``LocalCluster`` of worker processes, one thread each
 (``--workers``, default the CPU count), where each worker starts Taichi once on one thread;
@@ -160,7 +160,7 @@ def run_point(scene: str, argv: list, out: str, threads: int = 1) -> dict:
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            summary = module.main(argv + ["--out", out, "--quiet", "--no-surfaces"])
+            summary = module.run_cli(argv + ["--out", out, "--quiet", "--no-surfaces"])
     except SystemExit as e:
         lines = [ln for ln in err.getvalue().splitlines() if ln.startswith("error:")]
         return {"status": "failed", "error": (lines[-1].removeprefix("error: ") if lines

@@ -176,4 +176,22 @@ def test_inclined_film_script_runs(tmp_path):
                           env={**os.environ, "PYTHONPATH": ROOT})
     assert done.returncode == 0, done.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert "newtonian" in json.dumps(summary)
+    film = summary["fluids"]["newtonian"]
+    # the exit code says the solve converged; the profile is the exact one at 6 cells
+    assert film["converged"] is True
+    assert film["surface_error"] < 0.02 and film["max_error"] < 0.05
+
+
+def test_taichi_vp_run_passes_the_scenes_exit_code(tmp_path):
+    """``taichi-vp run`` exits with the scene's code: 0 for a finished run, 2 for a bad
+    option (one line)."""
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    ok = subprocess.run([sys.executable, "-m", "taichi_vp", "run", "slump", "--res", "8",
+                         "--t-end", "0.02", "--frame-dt", "0.02", "--quiet", "--no-surfaces",
+                         "--out", str(tmp_path / "s")], capture_output=True, text=True,
+                        timeout=600, env=env)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    bad = subprocess.run([sys.executable, "-m", "taichi_vp", "run", "slump", "--n", "-1",
+                          "--fluid", "dilatant", "--out", str(tmp_path / "b")],
+                         capture_output=True, text=True, timeout=600, env=env)
+    assert bad.returncode == 2 and "n must be" in bad.stderr

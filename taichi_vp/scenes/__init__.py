@@ -1,5 +1,8 @@
-"""The project's scenes, by name: each module has ``main(argv)`` (its command line) and,
-for the paper's scenes, ``build(...)`` (the Scene) and ``measure(sim)``."""
+"""The project's scenes, by name. Each module has ``main(argv) -> int`` (its command line;
+the exit code: 0 finished, 1 a run that stopped or a solve that did not converge, 2 a user's
+mistake). The slump test and the falling sphere also have ``parser()`` (their options, what
+a sweep varies), ``make_scene(args)``, ``build(...)`` (the Scene), ``measure(sim)`` and
+``run_cli(argv) -> dict`` (the summary); the slump test ``summarize(rows)`` (T500)."""
 
 import importlib
 

@@ -162,10 +162,17 @@ def make_scene(a) -> vp.Scene:
                  floor=a.floor, box=a.box, label=a.fluid, **common_overrides(a))
 
 
-def main(argv=None) -> dict:
-    return scene_main(parser(), argv, make_scene, measure, "runs/slump_{fluid}",
-                      summarize=summarize)
+def run_cli(argv=None) -> dict:
+    """Parse ``argv`` (the command line), run, and return the run's summary."""
+    return scene_main(parser(), argv, make_scene, measure, "runs/slump_{fluid}", summarize=summarize)
+
+
+def main(argv=None) -> int:
+    """The command line; returns the exit code: 0 for a run that finished (at its end time
+    or at rest), 1 for one that stopped. (A user's mistake exits with 2 before it runs.)"""
+    summary = run_cli(argv)
+    return 0 if summary.get("status") == "finished" else 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
