@@ -71,7 +71,10 @@ def _extent(summary):
 
 
 def camera(summary: dict):
-    """The camera preset of a scene: (position, focal point, view up)."""
+    """The camera of a run: the one its scene declared (summary ``camera``), else a preset
+    by the scene's name: (position, focal point, view up)."""
+    if summary.get("camera"):
+        return [tuple(v) for v in summary["camera"]]
     lo, hi = _extent(summary)
     name = summary.get("scene", "")
     centre = 0.5 * (lo + hi)

@@ -441,12 +441,14 @@ def _writable(out: str) -> None:
                     f"{err.strerror or err}")
 
 
-def scene_main(parser, argv, make_scene, measure, default_out: str, summarize=None) -> dict:
+def scene_main(parser, argv, make_scene, measure, default_out: str, summarize=None,
+               keys=("slump_mm", "spread_mm", "height_final_m", "centre_of_mass_z_m")) -> dict:
     """A scene script's main: parse (or, with ``--resume DIR``, re-read DIR's options), build
     the scene with ``make_scene(args)``, run it, print the result. A user's mistake (a bad
     option or parameter, an output directory that cannot be written) ends with one line on
     stderr and exit code 2, before anything is written; a NaN or an interruption with exit
-    code 1. ``summarize(rows)``: see :func:`run`."""
+    code 1. ``summarize(rows)``: see :func:`run`; ``keys``: the summary values the last
+    line prints (the scene's SUMMARY_KEYS)."""
     import json
 
     from .simulation import SceneError
@@ -494,9 +496,7 @@ def scene_main(parser, argv, make_scene, measure, default_out: str, summarize=No
     except (FileNotFoundError, ValueError) as err:
         sys.exit(f"error: {err}")
     if not args.quiet:
-        keys = [k for k in ("slump_mm", "spread_mm", "t500_s", "height_final_m",
-                            "centre_of_mass_z_m", "rest_time_s")
-                if summary.get(k) is not None]
+        keys = [k for k in keys if isinstance(summary.get(k), (int, float))]
         print(f"[{scene.name}] done: {summary['steps']} steps, {summary['wall_time_s']:.1f} s, "
               f"Newton {summary['newton_iterations_total']}, CG "
               f"{summary['cg_iterations_total']}, volume drift "

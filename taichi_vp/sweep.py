@@ -168,7 +168,8 @@ def run_point(scene: str, argv: list, out: str, threads: int = 1) -> dict:
     except Exception as e:                       # a bug or a broken run: recorded, not fatal
         return {"status": "failed", "error": f"{type(e).__name__}: {e}"}
     row = {"status": summary.get("status", "finished"), "error": ""}
-    row.update({k: summary[k] for k in RESULT_KEYS if k in summary})
+    keys = tuple(getattr(module, "SUMMARY_KEYS", ())) + RESULT_KEYS
+    row.update({k: summary[k] for k in keys if k in summary})
     return row
 
 
@@ -198,6 +199,10 @@ def write_table(path: str, points, names, rows) -> None:
             if k not in option_cols:
                 option_cols.append(k)
     result_cols = [k for k in RESULT_KEYS if any(k in r for r in rows if r)]
+    for r in rows:
+        for k in r or ():
+            if k not in result_cols and k not in ("status", "error", "resumed"):
+                result_cols.append(k)
     cols = ["point"] + option_cols + ["status", "error"] + result_cols
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as f:
@@ -295,36 +300,58 @@ def _run(client, scene, points, argvs, names, out, quiet):
                              pure=False, key=f"taichi-vp-{names[k]}-{time.time_ns()}"): k
                for k in todo}
     from distributed import as_completed
-    progress = _progress(len(points), len(points) - len(todo), quiet)
-    for fut in as_completed(futures):
-        k = futures[fut]
-        try:
-            rows[k] = fut.result()
-        except Exception as e:               # the worker died (memory, a crash)
-            rows[k] = {"status": "failed", "error": f"{type(e).__name__}: {e}"}
-        write_table(table, points, names, rows)
-        progress(names[k], rows[k])
+    progress = _Progress(len(points), len(points) - len(todo), quiet)
+    try:
+        for fut in as_completed(futures):
+            k = futures[fut]
+            try:
+                rows[k] = fut.result()
+            except Exception as e:           # the worker died (memory, a crash)
+                rows[k] = {"status": "failed", "error": f"{type(e).__name__}: {e}"}
+            write_table(table, points, names, rows)
+            progress(names[k], rows[k])
+    finally:
+        progress.close()
     return rows
 
 
-def _progress(total, skipped, quiet):
-    state = {"done": skipped}
-    if quiet:
-        return lambda name, row: None
-    from rich.console import Console
+class _Progress:
+    """A rich progress bar over the points and one line per point ended; nothing when
+    quiet."""
 
-    console = Console(stderr=True)
-    if skipped:
-        console.print(f"{skipped} of {total} points finished earlier: not run again")
+    def __init__(self, total, skipped, quiet):
+        self.total, self.done, self.bar = total, skipped, None
+        if quiet:
+            return
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, \
+            TimeElapsedColumn, TimeRemainingColumn
 
-    def tick(name, row):
-        state["done"] += 1
+        console = Console(stderr=True)
+        if skipped:
+            console.print(f"{skipped} of {total} points finished earlier: not run again")
+        self.bar = Progress(TextColumn("[bold]sweep[/bold]"), BarColumn(),
+                            MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+                            TimeRemainingColumn(), console=console, transient=True)
+        self.task = self.bar.add_task("points", total=total, completed=skipped)
+        self.bar.start()
+
+    def __call__(self, name, row):
+        self.done += 1
+        if self.bar is None:
+            return
         what = row.get("error") or ", ".join(
-            f"{k} = {row[k]:.4g}" for k in ("slump_mm", "spread_mm", "t500_s", "rest_time_s")
-            if isinstance(row.get(k), (int, float)))
-        console.print(f"[{state['done']}/{total}] {name}: {row['status']} {what}",
-                      highlight=False)
-    return tick
+            f"{k} = {row[k]:.4g}" for k in ("slump_mm", "spread_mm", "t500_s", "rest_time_s",
+                                             "height_final_m")
+            if isinstance(row.get(k), (int, float)) and not isinstance(row.get(k), bool))
+        self.bar.console.print(f"[{self.done}/{self.total}] {name}: {row['status']} {what}",
+                               highlight=False)
+        self.bar.advance(self.task)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.stop()
+            self.bar = None
 
 
 def main(args, rest) -> None:

@@ -33,6 +33,11 @@ def test_the_users_mix_cone_and_floor_make_the_scene():
     assert (cone.height, 2 * cone.r_bottom, 2 * cone.r_top) == pytest.approx((0.06, 0.1, 0.07))
     same = slump.build(fluid, res=20, cone=(0.06, 0.1, 0.07))
     assert same.shape.volume == pytest.approx(cone.volume)
+    # the scene declares its camera, scaled to the cone (what the renders use)
+    from taichi_vp.render import camera
+    assert sc.info["camera"][1] == pytest.approx([0.0, 0.0, 0.12 * 0.06 / 0.3])
+    assert camera({"camera": sc.info["camera"]})[0] == pytest.approx(
+        tuple(0.2 * v for v in (0.55, -0.75, 0.12 + 0.35)))
     sim = vp.Simulation(sc)
     # 4.8 cells high: the seeding lattice's midpoint rule is 1.2 % short at this size
     assert abs(sim.volume() / cone.volume - 1) < 0.02

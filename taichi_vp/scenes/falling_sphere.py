@@ -19,6 +19,8 @@ from taichi_vp.runner import (scene_parser, scene_main, common_overrides, add_mi
                               mix_from_args)
 from taichi_vp.shapes import Sphere
 
+NAME = "falling_sphere"
+SUMMARY_KEYS = ("height_final_m", "centre_of_mass_z_m", "spread_mm", "rest_time_s")
 DENSITY = 1000.0
 MUBAR = 50.0
 YIELD_STRESS = 500.0
@@ -36,10 +38,17 @@ def build(fluid="bingham", res: int = 50, t_end: float = 0.4, frame_dt: float = 
         rheology, name = vp.paper_fluid(fluid, MUBAR, YIELD_STRESS), fluid
     else:
         rheology, name = fluid, label or fluid.name
-    return vp.Scene(box=(0.5, 0.5, 1.0), resolution=int(res),
-                    shapes=Sphere((0.0, 0.0, CENTRE_Z), RADIUS), fluid=rheology,
-                    density=density, walls={"x-": "symmetry", "y-": "symmetry"}, t_end=t_end,
-                    frame_dt=frame_dt, name=f"sphere_{name}", **overrides)
+    scene = vp.Scene(box=(0.5, 0.5, 1.0), resolution=int(res),
+                     shapes=Sphere((0.0, 0.0, CENTRE_Z), RADIUS), fluid=rheology,
+                     density=density, walls={"x-": "symmetry", "y-": "symmetry"},
+                     t_end=t_end, frame_dt=frame_dt, name=f"sphere_{name}", **overrides)
+    scene.info = {"camera": camera()}
+    return scene
+
+
+def camera():
+    """The render's camera: (position, focal point, view up)."""
+    return [[1.3, -1.7, 1.2], [0.0, 0.0, 0.3], [0.0, 0.0, 1.0]]
 
 
 def measure(sim) -> dict:
@@ -68,7 +77,8 @@ def make_scene(a) -> vp.Scene:
 
 def run_cli(argv=None) -> dict:
     """Parse ``argv`` (the command line), run, and return the run's summary."""
-    return scene_main(parser(), argv, make_scene, measure, "runs/sphere_{fluid}")
+    return scene_main(parser(), argv, make_scene, measure, "runs/sphere_{fluid}",
+                      keys=SUMMARY_KEYS)
 
 
 def main(argv=None) -> int:

@@ -23,6 +23,9 @@ from taichi_vp.runner import (scene_parser, scene_main, common_overrides, add_mi
                               mix_from_args)
 from taichi_vp.shapes import ConeFrustum
 
+NAME = "slump_test"
+# what the command line prints and a sweep's table keeps, besides the run's totals
+SUMMARY_KEYS = ("slump_mm", "spread_mm", "t500_s", "rest_time_s", "stopped_at_rest")
 DENSITY = 3000.0
 MUBAR = 1000.0
 YIELD_STRESS = 1000.0
@@ -91,8 +94,18 @@ def build(fluid="bingham", res: int = 50, t_end: float = 0.8, frame_dt: float = 
                      frame_dt=frame_dt, name=f"slump_{name}", **overrides)
     scene.axis = axis
     scene.info = {"cone_height_m": height, "cone_bottom_diameter_m": d_bottom,
-                  "cone_top_diameter_m": d_top, "floor": floor}
+                  "cone_top_diameter_m": d_top, "floor": floor,
+                  "camera": camera(height, (0.0, 0.0) if domain == "quarter" else axis)}
     return scene
+
+
+def camera(height: float, axis=(0.0, 0.0)):
+    """The render's camera for a cone of this height (m) on this axis: (position, focal
+    point, view up), the Abrams cone's view scaled to the cone."""
+    k = height / 0.3
+    focal = (axis[0], axis[1], 0.12 * k)
+    return [[focal[0] + 0.55 * k, focal[1] - 0.75 * k, focal[2] + 0.35 * k], list(focal),
+            [0.0, 0.0, 1.0]]
 
 
 def measure(sim) -> dict:
@@ -164,7 +177,8 @@ def make_scene(a) -> vp.Scene:
 
 def run_cli(argv=None) -> dict:
     """Parse ``argv`` (the command line), run, and return the run's summary."""
-    return scene_main(parser(), argv, make_scene, measure, "runs/slump_{fluid}", summarize=summarize)
+    return scene_main(parser(), argv, make_scene, measure, "runs/slump_{fluid}",
+                      summarize=summarize, keys=SUMMARY_KEYS)
 
 
 def main(argv=None) -> int:
