@@ -16,11 +16,17 @@ The slump test runs to rest (the cone lifted at once) on the sweep machinery
    its minimum; the uncertainty is where chi2 rises by 1 (the measurement's), added in
    quadrature to the change of the estimate from the coarse to the fine stage (the
    interpolation's).
-2. **Plastic viscosity** (only with ``--t500``): at that Y, a sweep of mubar, log-spaced from
-   5 to 500 Pa s, then three points around the best; misfit ((T500 - T_m)/dT)^2 (dT default
-   0.2 s), interpolated in log mubar.
-3. With the viscosity found, stage 1's finer sweep is run again at it (the final slump
-   depends on it a little when the concrete is still moving at the cap).
+2. **Plastic viscosity** (only with ``--t500``): at that Y, a sweep of 5 values of mubar,
+   log-spaced from 5 to 500 Pa s, then three around the best; misfit ((T500 - T_m)/dT)^2
+   (dT default 0.2 s), interpolated in log mubar.
+3. The final spread of a thin mix depends on its viscosity too (it overshoots): local sweeps
+   of Y (at centre / 1.25, centre, centre x 1.25, one more beyond if the best is at an edge)
+   at the viscosity found and of mubar at that Y alternate, at most three rounds, until
+   neither moves by 3 %. In this path the stated ranges are those of the last local sweeps,
+   so they cannot be wider than about +-25 % (+-50 % with the extra run).
+
+Runs stopped by the time cap while still moving count like runs at rest (their slump is a
+lower bound): raise ``--max-time`` if calibration.json shows ``stopped_at_rest`` false.
 
 Each stage's runs are a sweep in OUT/stage_K (resumable: the same command again reruns
 nothing finished); OUT/calibration.json holds the result, every run and its misfit.
@@ -151,8 +157,9 @@ def calibrate(measured: dict, evaluate, *, density: float, cone_height: float,
                       for y in _grid(y_range[0] * scale, y_range[1] * scale, coarse)]
         rows = stage(k0, coarse_pts)
         y0, _, _, _ = fit_y(rows)
-        fine_pts = [{"yield_stress": y, "mubar": mu}
-                    for y in _around(y0, [p["yield_stress"] for p in coarse_pts], fine)]
+        done = [p["yield_stress"] for p in coarse_pts]
+        fine_pts = [{"yield_stress": y, "mubar": mu} for y in _around(y0, done, fine)
+                    if all(abs(y / d - 1) > 1e-6 for d in done)]
         rows = rows + stage(k0 + 1, fine_pts)
         y1, lo, hi, chi2 = fit_y(rows)
         return y0, y1, lo, hi, chi2, [p["yield_stress"] for p in fine_pts]

@@ -518,7 +518,8 @@ def flat_profile(h: float, per_axis: int, radius: float, z) -> np.ndarray:
     lat = 0.0 if per_axis % 2 else 0.5 * s
     m = int(np.ceil(radius / s)) + 2
     g = np.arange(-m, m + 1) * s
-    X, Y, Z = np.meshgrid(g, g, -0.5 * s - np.arange(m + 2) * s, indexing="ij")
+    rows = int(np.ceil((h + radius) / s)) + 2      # the kernel below a query at z = -h
+    X, Y, Z = np.meshgrid(g, g, -0.5 * s - np.arange(rows) * s, indexing="ij")
     P = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
     out = []
     for zz in np.atleast_1d(np.asarray(z, dtype=float)):

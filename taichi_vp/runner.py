@@ -113,6 +113,9 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     summary.update(getattr(scene, "info", {}))      # what a scene says of itself
     if extra_summary:
         summary.update(extra_summary)
+    if out is not None:
+        # a run killed outright leaves "running", never an earlier run's summary
+        write_json(os.path.join(out, "summary.json"), summary)
     n_frames = max(1, math.ceil(scene.t_end / scene.frame_dt - 1e-9))
     progress = _Progress(scene, quiet)
     row = None
@@ -144,9 +147,11 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         return r
 
     def at_rest():
-        if until_rest is None or len(rows) < until_rest[1]:
+        # frames after the first step (frame 0, before any, is at rest by construction)
+        moved = [r for r in rows if float(r["step"]) > 0]
+        if until_rest is None or len(moved) < until_rest[1]:
             return False
-        return all(float(r["max_speed_m_s"]) < until_rest[0] for r in rows[-until_rest[1]:])
+        return all(float(r["max_speed_m_s"]) < until_rest[0] for r in moved[-until_rest[1]:])
 
     try:
         if not resume:
@@ -182,7 +187,8 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     if until_rest is not None:
         summary["stopped_at_rest"] = rest
         summary["rest_speed_m_s"] = float(until_rest[0])
-        summary["rest_time_s"] = float(rows[-until_rest[1]]["t_s"]) if rest else None
+        moved = [r for r in rows if float(r["step"]) > 0]
+        summary["rest_time_s"] = float(moved[-until_rest[1]]["t_s"]) if rest else None
     summary["last_frame"] = frame
     if row is None:                      # resumed at the last frame: nothing left to do
         row = {"fluid_volume_m3": sim.volume(), "max_speed_m_s": sim.max_speed(),
@@ -480,6 +486,11 @@ def scene_main(parser, argv, make_scene, measure, default_out: str, summarize=No
         if args.rest_frames < 1:
             _user_error(f"--rest-frames must be >= 1, got {args.rest_frames!r}")
         until_rest = (float(args.rest_speed), int(args.rest_frames))
+    from .particles import seed
+    if not resume and len(seed(scene.shape, scene.h, scene.box, None,
+                               scene.particles_per_axis)) == 0:
+        _user_error(f"no particle fits inside {scene.shape!r} at h = {scene.h:g} m; raise "
+                    f"the resolution")
     if not resume:
         _writable(out)
         write_json(os.path.join(out, "run.json"),

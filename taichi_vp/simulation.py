@@ -429,12 +429,14 @@ class Simulation:
             "step_count": self.step_count, "window_lo": self.win.lo.copy(),
             "window_n": np.array(self.win.n), "sigma": self.win.solver.sigma.to_numpy(),
             "volume_initial": self.volume_initial,
+            "surface_offset": self.surface_offset,
             "positions_initial": self.positions_initial,
             "totals": np.array([tot.steps, tot.newton, tot.cg, tot.failures, tot.windows]),
             "times": np.array([tot.time[k] for k in SPLIT_STEPS]),
             "last": np.array([] if self.last is None else
                              [self.last.dt, self.last.max_speed, self.last.newton,
-                              self.last.cg, float(self.last.converged), self.last.residual]),
+                              self.last.cg, float(self.last.converged), self.last.residual,
+                              self.last.divergence]),
         }
 
     def restore(self, st: dict) -> None:
@@ -452,6 +454,8 @@ class Simulation:
             self.C.from_numpy(np.asarray(st["C"]))
         self.t = float(st["t"])
         self.step_count = int(st["step_count"])
+        if "surface_offset" in st:
+            self.surface_offset = float(st["surface_offset"])
         self.win = self._make_window(st["window_lo"], st["window_n"])
         self._grid_from_particles()
         self.win.solver.sigma.from_numpy(np.asarray(st["sigma"]))
@@ -463,7 +467,8 @@ class Simulation:
         last = np.asarray(st["last"])
         self.last = None if last.size == 0 else StepInfo(
             self.step_count, self.t, float(last[0]), float(last[1]), int(last[2]),
-            int(last[3]), bool(last[4]), float(last[5]), "restored", tuple(self.win.n))
+            int(last[3]), bool(last[4]), float(last[5]), "restored", tuple(self.win.n),
+            float(last[6]) if last.size > 6 else 0.0)
 
     # -- the split steps -----------------------------------------------------------------
     def _surface(self):

@@ -163,6 +163,8 @@ def run_point(scene: str, argv: list, out: str, threads: int = 1) -> dict:
             summary = module.run_cli(argv + ["--out", out, "--quiet", "--no-surfaces"])
     except SystemExit as e:
         lines = [ln for ln in err.getvalue().splitlines() if ln.startswith("error:")]
+        if isinstance(e.code, str):          # sys.exit("error: ...") writes at exit only
+            lines.append(e.code)
         return {"status": "failed", "error": (lines[-1].removeprefix("error: ") if lines
                                               else f"exit code {e.code}")}
     except Exception as e:                       # a bug or a broken run: recorded, not fatal
@@ -173,8 +175,8 @@ def run_point(scene: str, argv: list, out: str, threads: int = 1) -> dict:
     return row
 
 
-def _finished(run_dir: str, argv: list) -> "dict | None":
-    """The results of a finished run of these options in run_dir, else None."""
+def _finished(run_dir: str, argv: list, keys=RESULT_KEYS) -> "dict | None":
+    """The results of a finished run of exactly these options in run_dir, else None."""
     try:
         with open(os.path.join(run_dir, "run.json")) as f:
             stored = json.load(f)["argv"]
@@ -184,10 +186,19 @@ def _finished(run_dir: str, argv: list) -> "dict | None":
         return None
     if summary.get("status") != "finished":
         return None
-    if [a for a in stored if a not in ("--no-surfaces",)][:len(argv)] != argv:
+    options = []
+    skip = False
+    for a in stored:                   # what run_point added: --out DIR, --no-surfaces
+        if skip:
+            skip = False
+        elif a == "--out":
+            skip = True
+        elif a != "--no-surfaces":
+            options.append(a)
+    if options != argv:
         return None
     row = {"status": "finished", "error": ""}
-    row.update({k: summary[k] for k in RESULT_KEYS if k in summary})
+    row.update({k: summary[k] for k in keys if k in summary})
     return row
 
 
@@ -287,8 +298,11 @@ def _run(client, scene, points, argvs, names, out, quiet):
     table = os.path.join(out, "results.csv")
     rows = [None] * len(points)
     todo = []
+    from .scenes import load
+
+    keys = tuple(getattr(load(scene), "SUMMARY_KEYS", ())) + RESULT_KEYS
     for k, (name, argv) in enumerate(zip(names, argvs)):
-        done = _finished(os.path.join(out, "points", name), argv)
+        done = _finished(os.path.join(out, "points", name), argv, keys)
         if done is not None:
             done["resumed"] = True
             rows[k] = done

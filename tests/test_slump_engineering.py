@@ -69,6 +69,7 @@ def _cli(args, tmp_path):
     (["--fluid", "herschel_bulkley"], "needs its index n"),
     (["--densty", "2400"], "did you mean --density"),
     (["--until-rest", "--rest-speed", "0"], "--rest-speed must be > 0"),
+    (["--cone", "3,4,2", "--box", "0.5"], "no particle fits"),
 ])
 def test_bad_input_is_one_line_with_exit_code_2_and_nothing_written(tmp_path, args, match):
     out = tmp_path / "run"
@@ -98,6 +99,10 @@ def test_run_to_rest_stops_when_the_slump_has_stopped():
     assert s["t_reached_s"] < 2.5
     assert 0.1 <= s["rest_time_s"] <= s["t_reached_s"] - 0.2 + 1e-9
     assert s["max_speed_final_m_s"] < 0.02 and 20.0 < s["slump_mm"] < 150.0
+    # frame 0, before the first step, does not count as rest
+    once = run(slump.build(vp.bingham(1000.0, 3000.0), res=12, t_end=0.3, frame_dt=0.1),
+               until_rest=(10.0, 1), quiet=True)
+    assert once["stopped_at_rest"] and once["rest_time_s"] == pytest.approx(0.1)
     short = run(slump.build(vp.bingham(1000.0, 3000.0), res=12, t_end=0.3, frame_dt=0.1),
                 until_rest=(0.02, 3), quiet=True)
     assert not short["stopped_at_rest"] and short["rest_time_s"] is None

@@ -82,3 +82,18 @@ def test_an_unwritable_sweep_directory_is_refused(tmp_path):
     blocker.write_text("not a directory")
     done = _cli(["slump", "--grid", "mubar=1,2", "--out", str(blocker / "s")], tmp_path)
     assert done.returncode == 2 and "cannot write to the output directory" in done.stderr
+
+
+def test_a_finished_point_is_reused_only_for_exactly_its_options(tmp_path):
+    """A resumed sweep reuses a point's run only when its options are exactly the point's:
+    an option added or dropped since (a fixed --set) means the point runs again."""
+    d = tmp_path / "p"
+    d.mkdir()
+    argv = ["--yield-stress", "300", "--res", "8", "--until-rest"]
+    (d / "run.json").write_text(json.dumps({"argv": argv + ["--out", str(d), "--no-surfaces"]}))
+    (d / "summary.json").write_text(json.dumps({"status": "finished", "slump_mm": 12.5}))
+    assert sweep._finished(str(d), argv)["slump_mm"] == 12.5
+    assert sweep._finished(str(d), argv[:-1]) is None
+    assert sweep._finished(str(d), argv + ["--mubar", "50"]) is None
+    (d / "summary.json").write_text(json.dumps({"status": "running"}))
+    assert sweep._finished(str(d), argv) is None

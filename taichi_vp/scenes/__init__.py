@@ -1,6 +1,7 @@
 """The project's scenes, by name. Each module has ``main(argv) -> int`` (its command line;
-the exit code: 0 finished, 1 a run that stopped or a solve that did not converge, 2 a user's
-mistake). The slump test and the falling sphere also declare ``NAME``, ``SUMMARY_KEYS``
+the exit code: 0 finished, 1 a run that stopped (a NaN, an interruption; the film: a solve
+that did not converge), 2 a user's mistake). A paper scene's steps whose solve stopped short
+of the tolerance do not stop it: they are counted in ``solver_failures``. The slump test and the falling sphere also declare ``NAME``, ``SUMMARY_KEYS``
 (the results a run prints and a sweep tabulates) and ``camera(...)`` (the view the renders
 use; ``build`` puts it in the Scene's ``info``, which goes into the summary), and have
 ``parser()`` (their options, what a sweep varies), ``make_scene(args)``, ``build(...)`` (the
