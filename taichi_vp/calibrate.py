@@ -37,6 +37,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 
 import numpy as np
@@ -221,6 +222,9 @@ def calibrate(measured: dict, evaluate, *, density: float, cone_height: float,
         "dimensionless_yield_stress": y1 / scale,
         "chi2": chi2,
         "mubar_used_Pa_s": mu_out if mu_out is not None else mubar,
+        # runs the time cap stopped while still moving: their slump is a lower bound
+        "runs_not_at_rest": sum(1 for r in runs if r.get("status") == "finished"
+                                and r.get("stopped_at_rest") is False),
         "runs": runs,
     })
     return result
@@ -292,3 +296,7 @@ def main(args, rest) -> None:
                  f"(+- {100 * result['mubar_uncertainty']:.0f} %)")
     print(f"{line}; {len(result['runs'])} runs, {result['wall_time_s']:.0f} s; "
           f"{os.path.join(args.out, 'calibration.json')}")
+    if result["runs_not_at_rest"]:
+        sys.stderr.write(f"warning: {result['runs_not_at_rest']} of {len(result['runs'])} "
+                         f"runs were still moving at --max-time {args.max_time:g} s (their "
+                         f"slump is a lower bound); raise --max-time\n")

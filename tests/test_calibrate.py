@@ -59,6 +59,19 @@ def test_calibration_with_t500_recovers_the_viscosity_too():
     assert abs(r["mubar_Pa_s"] / mu_true - 1) < 0.05
 
 
+def test_runs_still_moving_at_the_cap_are_counted():
+    """A run the time cap stopped while still moving is counted in runs_not_at_rest (its
+    slump is a lower bound: the CLI warns)."""
+    def evaluate(stage, points):
+        rows = _evaluate([])(stage, points)
+        for p, r in zip(points, rows):
+            r["stopped_at_rest"] = p["yield_stress"] > 500.0
+        return rows
+    r = cal.calibrate({"slump_mm": 150.0}, evaluate, density=RHO, cone_height=H)
+    moving = sum(1 for run in r["runs"] if run["yield_stress"] <= 500.0)
+    assert r["runs_not_at_rest"] == moving > 0
+
+
 @pytest.mark.parametrize("measured, match", [
     ({"slump_mm": 400.0}, "more than the cone's height"),
     ({"slump_mm": -3.0}, "must be >= 0"),
