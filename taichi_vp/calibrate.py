@@ -247,13 +247,13 @@ def sweep_evaluator(out: str, base_argv: dict, scheduler=None, workers=None, qui
 
 def main(args, rest) -> None:
     """``taichi-vp calibrate`` (see :mod:`taichi_vp.cli`)."""
-    from .scenes.slump_test import cone_dims, _cone_arg
+    from .scenes.slump_test import cone_dims, cone_arg
     from . import sweep
 
     if rest:
         raise CalibrationError(f"unrecognized arguments: {' '.join(rest)}")
     try:
-        cone = cone_dims(_cone_arg(args.cone))
+        cone = cone_dims(cone_arg(args.cone))
     except Exception as err:
         raise CalibrationError(str(err))
     for name in ("density", "mubar"):

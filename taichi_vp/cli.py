@@ -83,13 +83,22 @@ def cmd_compare(args, rest):
     print(path)
 
 
-def cmd_sweep(args, rest):
-    from . import sweep
+def _module_main(name: str, error: str):
+    """A command that is a module's ``main(args, rest)``; its ``error`` class is a user's
+    mistake (one line, exit code 2)."""
+    def command(args, rest):
+        import importlib
 
-    try:
-        sweep.main(args, rest)
-    except sweep.SweepError as err:
-        _fail(str(err))
+        module = importlib.import_module(f"taichi_vp.{name}")
+        try:
+            module.main(args, rest)
+        except getattr(module, error) as err:
+            _fail(str(err))
+    return command
+
+
+cmd_sweep = _module_main("sweep", "SweepError")
+cmd_calibrate = _module_main("calibrate", "CalibrationError")
 
 
 def cmd_chart(args, rest):
@@ -100,15 +109,6 @@ def cmd_chart(args, rest):
     try:
         print(chart.chart(args.sweep_dir, args.out))
     except chart.ChartError as err:
-        _fail(str(err))
-
-
-def cmd_calibrate(args, rest):
-    from . import calibrate
-
-    try:
-        calibrate.main(args, rest)
-    except calibrate.CalibrationError as err:
         _fail(str(err))
 
 

@@ -486,14 +486,18 @@ class Simulation:
                       from_air=sc.phi_rule == "nearest")
         self._fractions()
 
-    def _fractions(self):
+    def _fractions(self, offset: "float | None" = None, masks: bool = True):
+        """The window's fractions from phi by the scene's rule, the surface moved out by
+        ``offset`` (default surface_offset); ``masks``: rebuild the grid's masks too."""
         w, sc = self.win, self.scene
+        offset = self.surface_offset if offset is None else offset
         if sc.fraction_rule == "paper":
-            ls.fractions_paper(w.phi, w.grid.w_cell, self.h, self.surface_offset)
+            ls.fractions_paper(w.phi, w.grid.w_cell, self.h, offset)
         else:
             ls.fractions_supersample(w.phi, w.grid.w_cell, self.h, sc.supersample,
-                                     w.grid.walls_vec, self.surface_offset)
-        w.grid.rebuild_masks()
+                                     w.grid.walls_vec, offset)
+        if masks:
+            w.grid.rebuild_masks()
 
     def _calibrate_surface_offset(self):
         """The offset (m) that makes the first fractions hold the particles' volume
@@ -504,11 +508,7 @@ class Simulation:
         w, cells = self.win, self.h ** 3
 
         def volume(offset):
-            self.surface_offset = offset
-            ls.fractions_paper(w.phi, w.grid.w_cell, self.h, offset) \
-                if self.scene.fraction_rule == "paper" else \
-                ls.fractions_supersample(w.phi, w.grid.w_cell, self.h,
-                                         self.scene.supersample, w.grid.walls_vec, offset)
+            self._fractions(offset, masks=False)
             return red.sum_cells(w.grid.w_cell, w.grid.rows) * cells
 
         lo, hi = -0.5 * self.h, 0.5 * self.h

@@ -139,7 +139,8 @@ def summarize(rows) -> dict:
     return out
 
 
-def _cone_arg(text):
+def cone_arg(text):
+    """A cone from the command line: a name of CONES or HEIGHT,BOTTOM,TOP in mm (-> m)."""
     if text in CONES:
         return text
     try:
@@ -158,7 +159,7 @@ def parser():
                      0.02)
     p.add_argument("--domain", choices=("quarter", "half"), default="quarter")
     add_mix_options(p, DENSITY, MUBAR, YIELD_STRESS)
-    p.add_argument("--cone", type=_cone_arg, default="abrams",
+    p.add_argument("--cone", type=cone_arg, default="abrams",
                    help=f"{', '.join(CONES)} (300/200/100, 60/100/70, 57/38/19 mm: height, "
                         f"bottom and top diameter) or HEIGHT,BOTTOM,TOP in mm")
     p.add_argument("--floor", choices=FLOORS, default="free_slip",
