@@ -15,6 +15,7 @@ from .rheology import (Rheology, newtonian, bingham, power_law, herschel_bulkley
 from .grid import MacGrid
 from .stress_solve import StressSolver, SolverOptions, SolveInfo, SolverDivergedError
 from .shapes import Sphere, Box, Cylinder, ConeFrustum, Union
+from .solids import Solid, MeshShape
 from .simulation import Scene, SceneError, Simulation
 from .runner import run
 
@@ -23,6 +24,6 @@ __all__ = [
     "power_law", "herschel_bulkley", "paper_fluid", "mix_fluid", "FLUIDS", "MIX_FLUIDS",
     "MacGrid", "StressSolver",
     "SolverOptions", "SolveInfo", "SolverDivergedError", "Sphere", "Box", "Cylinder",
-    "ConeFrustum", "Union", "Scene", "SceneError", "Simulation", "run",
+    "ConeFrustum", "Union", "Solid", "MeshShape", "Scene", "SceneError", "Simulation", "run",
 ]
 __version__ = "0.1.0"

@@ -14,6 +14,16 @@ Arrays (Taichi ndarrays, padded as :mod:`taichi_vp.layout` says):
              not an unknown on a free-slip wall (zero tangential traction), nor where its
              strain stencil reads a face that is not an unknown (that face's zero mass forces
              the stress to vanish: the traction-free surface).
+``face_kind`` (u, v, w): the kind of each face of the logical range, from one place
+             (:meth:`MacGrid.rebuild_masks`): FACE_FLUID (an unknown), FACE_AIR or FACE_SOLID
+             (a prescribed velocity, ``u_solid``: a box wall's normal face, 0; a face between
+             fluid and a solid cell, the solid's velocity; inside a no-slip solid, the
+             solid's velocity, so the edges on its surface read it). A face between a solid
+             and an air cell is air.
+``solid_cell`` per cell 0, or the surface code of the solid filling it
+             (:mod:`taichi_vp.solids`), with ``solid_vel`` its velocity; set by
+             :meth:`MacGrid.set_solids`. Solid cells hold no fluid (W_c = 0). A face where a
+             moving solid recedes from the fluid is not solid: the fluid may leave it.
 """
 
 
@@ -22,9 +32,14 @@ import taichi as ti
 
 from . import backend
 from .boundaries import NO_SLIP, FREE_SLIP, PERIODIC, Walls
+from .solids import no_slip
 from .layout import PAD, STRAIN_STENCIL, EDGE_CELLS, STRESS_OFFSET, VELOCITY_OFFSET, \
     CELL_OFFSET, logical_extent, storage_shape
 from . import operators as ops
+
+FACE_AIR = 0
+FACE_FLUID = 1
+FACE_SOLID = 2
 
 _EDGE_NODE_AXES = tuple(tuple(d for d in range(3) if STRESS_OFFSET[s][d] == 0.0)
                         for s in range(6))
@@ -63,6 +78,13 @@ class MacGrid:
         self.w_stress = ti.Vector.ndarray(6, R, S)
         self.w_face_ghosted = ti.Vector.ndarray(3, R, S)  # w_face, ghosts copied (preconditioner)
         self.rows = ti.ndarray(R, S[:2])          # scratch for deterministic reductions
+        self.face_kind = ti.Vector.ndarray(3, ti.i32, S)
+        self.u_solid = ti.Vector.ndarray(3, R, S)  # prescribed velocity of solid faces
+        self.solid_cell = ti.ndarray(ti.i32, S)
+        self.solid_vel = ti.Vector.ndarray(3, R, S)
+        self.has_solids = False
+        for a in (self.face_kind, self.u_solid, self.solid_cell, self.solid_vel):
+            a.fill(0)
         self.set_cell_fractions(np.zeros(shape))
 
     # -- geometry ------------------------------------------------------------------------
@@ -97,10 +119,46 @@ class MacGrid:
         rule W = clamp(1/2 - phi/h, 0, 1) (surface taken parallel to a cell face)."""
         self.set_cell_fractions(np.clip(0.5 - np.asarray(phi_cell) / self.h, 0.0, 1.0))
 
+    def set_solids(self, code: "np.ndarray | None", velocity: "np.ndarray | None" = None):
+        """The solid cells (shape n: 0 or a surface code of :mod:`taichi_vp.solids`) and
+        their velocity (shape n + (3,), m/s; default 0); None: no solid. The masks are
+        rebuilt by the next :meth:`rebuild_masks`."""
+        if code is None or not np.any(code):
+            if self.has_solids:
+                self.solid_cell.fill(0)
+                self.solid_vel.fill(0)
+            self.has_solids = False
+            return
+        code = np.asarray(code, dtype=np.int32)
+        if code.shape != self.n:
+            raise ValueError(f"solid cells need shape {self.n}, got {code.shape}")
+        vel = np.zeros(self.n + (3,)) if velocity is None else np.asarray(velocity, float)
+        padded = np.zeros(self.storage, dtype=np.int32)
+        padded[tuple(slice(PAD, PAD + e) for e in self.n)] = code
+        self.solid_cell.from_numpy(padded)
+        self.solid_vel.from_numpy(self.pad(vel))
+        self.has_solids = True
+
+    def clear_solid_cells(self) -> None:
+        """W_c = 0 in the solid cells (the fluid is never inside a solid)."""
+        if self.has_solids:
+            _clear_solid_cells(self.w_cell, self.solid_cell)
+
+    def impose_solid_velocity(self, vel) -> None:
+        """vel = the solid's velocity on the faces of solid cells that are not unknowns (for
+        the particles moving past it): its normal velocity where it touches fluid, and inside a
+        no-slip solid its velocity (inside a free-slip one the extrapolated fluid velocity
+        stays, as a free-slip box wall's ghost copies it); nothing without solids."""
+        if self.has_solids:
+            _impose_solid_velocity(vel, self.solid_cell, self.solid_vel, self.w_face,
+                                   self.w_cell)
+
     def rebuild_masks(self) -> None:
-        """Ghost-fill W_c and derive w_face, ok_face and w_stress from it."""
+        """Ghost-fill W_c and derive face_kind, u_solid, w_face, ok_face and w_stress."""
+        self.clear_solid_cells()
         ops.fill_cell_ghosts(self.w_cell, self.walls_vec)
-        _face_masks(self.w_cell, self.w_face, self.ok_face, self.walls_vec)
+        _face_masks(self.w_cell, self.solid_cell, self.solid_vel, self.w_face, self.ok_face,
+                    self.face_kind, self.u_solid, self.walls_vec)
         ops.fill_face_ghosts(self.ok_face, self.walls_mask_vec)
         self.w_face_ghosted.copy_from(self.w_face)
         ops.fill_face_ghosts(self.w_face_ghosted, self.walls_mask_vec)
@@ -148,13 +206,17 @@ class MacGrid:
 
 
 @ti.kernel
-def _face_masks(wc: ti.types.ndarray(), wf: ti.types.ndarray(), ok: ti.types.ndarray(),
-                walls: ops.walls_t):
+def _face_masks(wc: ti.types.ndarray(), solid: ti.types.ndarray(), svel: ti.types.ndarray(),
+                wf: ti.types.ndarray(), ok: ti.types.ndarray(), kind: ti.types.ndarray(),
+                us: ti.types.ndarray(), walls: ops.walls_t):
+    """Each face's kind, prescribed velocity, weight and readability (see the module)."""
     n = ops._sizes(wc)
     for I in ti.grouped(ti.ndrange((1, wc.shape[0] - 1), (1, wc.shape[1] - 1), (1, wc.shape[2] - 1))):
         L = I - PAD
         w = ti.Vector([0.0, 0.0, 0.0])
         k = ti.Vector([0.0, 0.0, 0.0])
+        fk = ti.Vector([FACE_AIR, FACE_AIR, FACE_AIR])
+        u = ti.Vector([0.0, 0.0, 0.0])
         for c in ti.static(range(3)):
             valid = True
             for d in ti.static(range(3)):
@@ -164,17 +226,76 @@ def _face_masks(wc: ti.types.ndarray(), wf: ti.types.ndarray(), ok: ti.types.nda
                 if L[d] < 0 or L[d] > hi:
                     valid = False
             if valid:
+                A = I - ti.Vector.unit(3, c, ti.i32)
                 periodic = walls[2 * c] == PERIODIC
                 on_wall = (not periodic) and (L[c] == 0 or L[c] == n[c])
                 duplicate = periodic and L[c] == n[c]
-                wm = 0.5 * (wc[I - ti.Vector.unit(3, c, ti.i32)] + wc[I])
+                sa = solid[A]
+                sb = solid[I]
+                wm = 0.5 * (wc[A] + wc[I])
+                # a solid next to fluid: prescribed unless it moves away from it; next to
+                # air nothing (a stencil reading it there would drag the fluid beside a
+                # moving solid, or at a still one's convex edge, as no-slip would)
+                toward = ti.select(sa > 0, svel[A][c], -svel[I][c])
                 if on_wall:
                     k[c] = 1.0
-                elif (not duplicate) and wm > 0.0:
-                    w[c] = wm
-                    k[c] = 1.0
+                    fk[c] = FACE_SOLID
+                elif not duplicate:
+                    if sa > 0 and sb > 0:
+                        if no_slip(sa) or no_slip(sb):
+                            k[c] = 1.0
+                            fk[c] = FACE_SOLID
+                            u[c] = 0.5 * (svel[A][c] + svel[I][c])
+                    elif (sa > 0 or sb > 0) and toward >= 0.0 and wm > 0.0:
+                        k[c] = 1.0
+                        fk[c] = FACE_SOLID
+                        u[c] = ti.select(sa > 0, svel[A][c], svel[I][c])
+                    elif wm > 0.0:
+                        w[c] = wm
+                        k[c] = 1.0
+                        fk[c] = FACE_FLUID
         wf[I] = w
         ok[I] = k
+        kind[I] = fk
+        us[I] = u
+    # the box walls' planes in the ghost layers are solid too (the body force keeps 0 there)
+    for I in ti.grouped(kind):
+        L = I - PAD
+        for c in ti.static(range(3)):
+            if walls[2 * c] != PERIODIC and (L[c] == 0 or L[c] == n[c]):
+                inside = True
+                for d in ti.static(range(3)):
+                    if ti.static(d != c):
+                        if L[d] < 0 or L[d] > n[d] - 1:
+                            inside = False
+                if not inside:
+                    kind[I][c] = FACE_SOLID
+
+
+@ti.kernel
+def _clear_solid_cells(wc: ti.types.ndarray(), solid: ti.types.ndarray()):
+    for I in ti.grouped(wc):
+        if solid[I] > 0:
+            wc[I] = 0.0
+
+
+@ti.kernel
+def _impose_solid_velocity(vel: ti.types.ndarray(), solid: ti.types.ndarray(),
+                           svel: ti.types.ndarray(), wf: ti.types.ndarray(),
+                           wc: ti.types.ndarray()):
+    for I in ti.grouped(ti.ndrange((1, vel.shape[0] - 1), (1, vel.shape[1] - 1), (1, vel.shape[2] - 1))):
+        for c in ti.static(range(3)):
+            A = I - ti.Vector.unit(3, c, ti.i32)
+            sa = solid[A]
+            sb = solid[I]
+            if wf[I][c] == 0.0:
+                if sa > 0 and sb > 0:
+                    # inside: a no-slip solid's velocity; a free-slip one's keeps the
+                    # fluid's extrapolated tangential velocity (no drag along it)
+                    if no_slip(sa) or no_slip(sb):
+                        vel[I][c] = 0.5 * (svel[A][c] + svel[I][c])
+                elif (sa > 0 or sb > 0) and wc[A] + wc[I] > 0.0:
+                    vel[I][c] = ti.select(sa > 0, svel[A][c], svel[I][c])
 
 
 @ti.kernel

@@ -54,6 +54,7 @@ import taichi as ti
 
 from . import backend
 from .boundaries import PERIODIC
+from .solids import mirrored
 from .layout import PAD
 from . import operators as ops
 
@@ -107,11 +108,50 @@ def phi_from_particles(x: ti.types.ndarray(), phi: ti.types.ndarray(), origin: v
 
 
 @ti.func
+def _solid_planes(x, solid: ti.template(), origin, h, radius):
+    """Per axis, the nearest face plane (m) of a solid cell next to x's cell along that
+    axis (the fluid touching a solid: a particle further away is not mirrored, or a fluid
+    falling towards a solid would grow a layer of mirrored fluid under it); and whether
+    there is one."""
+    n = ops._sizes(solid)
+    L = ti.floor((x - origin) / h, ti.i32)
+    reach = 1
+    plane = ti.Vector([0.0, 0.0, 0.0])
+    has = ti.Vector([0, 0, 0])
+    for d in ti.static(range(3)):
+        best = radius
+        for sd in ti.static((-1, 1)):
+            open_path = True
+            for k in range(1, reach + 1):
+                J = L + sd * k * ti.Vector.unit(3, d, ti.i32)
+                if open_path:
+                    if J.min() >= 0 and (J - n).max() < 0:
+                        if solid[J + PAD] > 0:
+                            f = origin[d] + (L[d] + ti.select(sd > 0, k, 1 - k)) * h
+                            dist = ti.abs(f - x[d])
+                            if dist < best and mirrored(solid[J + PAD]):
+                                best = dist
+                                plane[d] = f
+                                has[d] = 1
+                            open_path = False
+                    else:
+                        open_path = False
+    return plane, has
+
+
+@ti.func
 def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), origin, h,
-                     radius, walls, mirror, box, p):
+                     radius, walls, mirror, box, p, solid: ti.template(),
+                     with_solids: ti.template()):
     """Kernel sums of particle p, and of its mirror images across the box walls within
-    ``radius`` (a wall is not a surface: the fluid continues beyond it by symmetry)."""
+    ``radius`` (a wall is not a surface: the fluid continues beyond it by symmetry); with
+    solids, also across the nearest face of a solid cell along each axis (the same for an
+    obstacle's surface)."""
     n = ops._sizes(ksum)
+    plane = ti.Vector([0.0, 0.0, 0.0])
+    has = ti.Vector([0, 0, 0])
+    if ti.static(with_solids):
+        plane, has = _solid_planes(x[p], solid, origin, h, radius)
     for m in range(8):
         xp = x[p]
         use = True
@@ -119,7 +159,15 @@ def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), o
             if (m >> d) & 1:
                 lo = mirror[2 * d] == 1 and xp[d] < radius
                 hi = mirror[2 * d + 1] == 1 and xp[d] > box[d] - radius
-                if lo:
+                # a solid's face nearer than the box wall is the one that counts
+                near = has[d] == 1
+                if near and lo:
+                    near = ti.abs(plane[d] - xp[d]) < xp[d]
+                elif near and hi:
+                    near = ti.abs(plane[d] - xp[d]) < box[d] - xp[d]
+                if near:
+                    xp[d] = 2.0 * plane[d] - xp[d]
+                elif lo:
                     xp[d] = -xp[d]
                 elif hi:
                     xp[d] = 2.0 * box[d] - xp[d]
@@ -146,10 +194,12 @@ def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), o
 @ti.kernel
 def _average(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarray(),
              origin: vec3, h: float, radius: float, walls: ops.walls_t, mirror: ops.walls_t,
-             box: vec3, serial: ti.template()):
+             box: vec3, serial: ti.template(), solid: ti.types.ndarray(),
+             with_solids: ti.template()):
     ti.loop_config(serialize=serial)
     for p in range(x.shape[0]):
-        _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p)
+        _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p, solid,
+                         with_solids)
 
 
 @ti.kernel
@@ -186,7 +236,7 @@ def _min_into(a: ti.types.ndarray(), out: ti.types.ndarray()):
 
 
 def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_nearest=None,
-                 deterministic=True):
+                 deterministic=True, solid=None):
     """Step 1, ``averaged`` rule (Zhu & Bridson 2005): ``|x - xbar| - rbar``, xbar the
     (1 - s^2)^3-weighted mean of the particles within ``rule.radius`` of the cell centre,
     and in the air turned into a distance by the flat surface's profile (``rule``, an
@@ -195,10 +245,12 @@ def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_n
     of that and the nearest-particle rule with radius r_nearest. ``mirror``: 1 on the window
     sides that are box walls (particles are mirrored there: a wall is not a surface);
     ``box``: the box size (m); ``ksum`` and ``kx`` are scratch. ``deterministic`` sums in
-    particle order (bit-reproducible), else with atomics (GPU)."""
+    particle order (bit-reproducible), else with atomics (GPU). ``solid``: the window's
+    solid cells (MacGrid.solid_cell), across whose faces particles are mirrored too."""
     ksum.fill(0)
     kx.fill(0)
-    _average(x, ksum, kx, origin, h, rule.radius, walls, mirror, box, bool(deterministic))
+    _average(x, ksum, kx, origin, h, rule.radius, walls, mirror, box, bool(deterministic),
+             phi if solid is None else solid, solid is not None)
     if r_nearest is None:
         _average_phi(ksum, kx, phi, rule.rbar, cap, rule.table, rule.z0, rule.dz)
     else:

@@ -361,25 +361,28 @@ def _divergence_at(sig: ti.template(), ws: ti.template(), I):
 @ti.kernel
 def velocity_from_divergence(bt: ti.types.ndarray(), ustar: ti.types.ndarray(),
                              wf: ti.types.ndarray(), fok: ti.types.ndarray(),
-                             out: ti.types.ndarray(), scale: float, keep_air: ti.template()):
-    """On active faces out = ustar - scale * bt / W_f (scale = dt / rho); on wall-normal faces 0;
-    on the other faces ustar if keep_air else 0."""
+                             us: ti.types.ndarray(), out: ti.types.ndarray(), scale: float,
+                             keep_air: ti.template()):
+    """On active faces out = ustar - scale * bt / W_f (scale = dt / rho); on the other faces
+    a strain stencil reads (solid faces: box walls, obstacles) their prescribed velocity us
+    (0 on box walls); on the rest ustar if keep_air else 0."""
     for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
-        out[I] = velocity_at(bt, ustar, wf, fok, I, scale, keep_air)
+        out[I] = velocity_at(bt, ustar, wf, fok, us, I, scale, keep_air)
 
 
 @ti.func
 def velocity_at(bt: ti.template(), ustar: ti.template(), wf: ti.template(),
-                fok: ti.template(), I, scale, keep_air: ti.template()):
+                fok: ti.template(), us: ti.template(), I, scale, keep_air: ti.template()):
     """:func:`velocity_from_divergence` at storage index I."""
     r = ti.Vector([0.0, 0.0, 0.0])
     for c in ti.static(range(3)):
         w = wf[I][c]
         if w > 0.0:
             r[c] = ustar[I][c] - scale * bt[I][c] / w
+        elif fok[I][c] != 0.0:
+            r[c] = us[I][c]
         elif ti.static(keep_air):
-            if fok[I][c] == 0.0:
-                r[c] = ustar[I][c]
+            r[c] = ustar[I][c]
     return r
 
 

@@ -118,6 +118,52 @@ def write_surface(path: str, phi: np.ndarray, origin, h: float, point_data=None,
     return True
 
 
+def solids_mesh(solids, t: float, h: float, symmetry=(), box=None):
+    """The surfaces of the solids present at time t as one PyVista PolyData (cell data
+    ``solid``: the solid's index), with their mirror images across the symmetry planes;
+    None if none is present."""
+    import pyvista as pv
+
+    from .solids import surface_polydata
+
+    parts = []
+    for k, s in enumerate(solids):
+        if s.present(t):
+            m = surface_polydata(s, t, h)
+            if m.n_points:
+                m.cell_data["solid"] = np.full(m.n_cells, k, dtype=np.int32)
+                parts.append(m)
+    if not parts:
+        return None
+    mesh = parts[0].merge(parts[1:]) if len(parts) > 1 else parts[0]
+    for side in symmetry:
+        d = "xyz".index(side[0])
+        point = [0.0, 0.0, 0.0]
+        if side[1] == "+":
+            point[d] = float(box[d])
+        normal = [0.0, 0.0, 0.0]
+        normal[d] = 1.0
+        mesh = mesh.merge(mesh.reflect(normal, point=point))
+    return mesh if isinstance(mesh, pv.PolyData) else mesh.extract_surface()
+
+
+def write_solids(path: str, solids, t: float, h: float, symmetry=(), box=None) -> bool:
+    """The solids' surfaces at time t as a VTK triangle mesh; False if none is present."""
+    import meshio
+
+    mesh = solids_mesh(solids, t, h, symmetry, box)
+    if mesh is None:
+        return False
+    mesh = mesh.triangulate()
+    tri = mesh.faces.reshape(-1, 4)[:, 1:]
+    tmp = path[:-4] + ".tmp.vtu"
+    meshio.Mesh(np.asarray(mesh.points, dtype=float), [("triangle", tri)],
+                cell_data={"solid": [np.asarray(mesh.cell_data["solid"])]}
+                ).write(tmp, binary=True)
+    _replace(tmp, path)
+    return True
+
+
 def write_cell_fields(path: str, origin, h: float, fields: dict, keep: np.ndarray) -> None:
     """Cells where ``keep`` is True as VTK hexahedra with cell data ``fields`` (each an array
     over the window's cells, or (.., 3) for vectors)."""

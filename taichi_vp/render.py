@@ -23,6 +23,8 @@ import numpy as np
 BACKGROUND = "#f4f4f4"
 FLOOR = "#9a9a9a"
 FLUID = "#c8641e"
+SOLID = "#5a6e8c"          # obstacles and moulds
+SOLID_OPACITY = 0.55
 COLOURS = {"speed": ("speed_m_s", "speed (m/s)", "viridis"),
            "potential": ("f_sqrtJ2_Pa_s", "f(sqrt J2) (Pa/s)", "magma"),
            "solid": (None, None, None)}
@@ -106,8 +108,16 @@ def _read(path):
     return pv.read(path)
 
 
-def _scene_plotter(pl, summary, surf, color, top=None, bar=True):
+def _solids(run_dir, frame):
+    """The solids' surfaces of a frame (None if it has none: no solid, or all gone)."""
+    path = os.path.join(run_dir, "frames", f"solids_{frame:04d}.vtu")
+    return _polydata(_read(path)) if os.path.exists(path) else None
+
+
+def _scene_plotter(pl, summary, surf, color, top=None, bar=True, solids=None):
     pv = _pv()
+    if solids is not None and solids.n_points:
+        pl.add_mesh(solids, color=SOLID, opacity=SOLID_OPACITY, smooth_shading=False)
     lo, hi = _extent(summary)
     size = hi - lo
     floor = pv.Plane(center=(0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), -1e-4),
@@ -159,7 +169,7 @@ def render_frame(run_dir: str, frame: "int | None" = None, color: str = "speed",
     os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)
     pl = pv.Plotter(off_screen=True, window_size=window_size)
     pl.set_background(BACKGROUND)
-    _scene_plotter(pl, summary, surf, color)
+    _scene_plotter(pl, summary, surf, color, solids=_solids(run_dir, frame))
     pl.add_text(f"{_label(summary)}  t = {frame_time(summary, frame):.3f} s",
                 font_size=12, color="black")
     pl.screenshot(_tmp(out_png))
@@ -298,12 +308,13 @@ def compare(run_dirs, time: "float | None" = None, out_png: str = "compare.png",
     picked = []
     for r, s, f in zip(run_dirs, summaries, frames):
         k = min(f, key=lambda k: abs(frame_time(s, k) - time))
-        picked.append((k, _polydata(_read(os.path.join(r, "frames", f"surface_{k:04d}.vtu")))))
+        picked.append((k, _polydata(_read(os.path.join(r, "frames", f"surface_{k:04d}.vtu"))),
+                       _solids(r, k)))
     key = COLOURS[color][0]
-    top = max(_top(surf, key) for _, surf in picked) if key else None
-    for i, (s, (k, surf)) in enumerate(zip(summaries, picked)):
+    top = max(_top(surf, key) for _, surf, _ in picked) if key else None
+    for i, (s, (k, surf, solids)) in enumerate(zip(summaries, picked)):
         pl.subplot(0, i)
-        _scene_plotter(pl, summaries[0], surf, color, top, bar=(i == n - 1))
+        _scene_plotter(pl, summaries[0], surf, color, top, bar=(i == n - 1), solids=solids)
         pl.add_text(f"{_label(s)}\nt = {frame_time(s, k):.3f} s", font_size=11, color="black")
     pl.link_views()
     os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)

@@ -29,6 +29,7 @@ import taichi as ti
 
 from . import backend
 from .output import (History, read_history, write_json, write_particles, write_surface,
+                     write_solids,
                      write_cell_fields, write_pvd, save_checkpoint, load_checkpoint)
 from .simulation import Scene, Simulation
 
@@ -66,6 +67,8 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     else:
         why = "" if surfaces else " (asked)"
     parts = PARTS if surfaces else tuple(p for p in PARTS if p != "surface")
+    if surfaces and scene.solids:
+        parts = parts + ("solids",)
     sim = Simulation(scene)
     frame = 0
     frames_dir = os.path.join(out, "frames") if out is not None else None
@@ -98,6 +101,7 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         "h_m": scene.h,
         "box_m": scene.box.tolist(),
         "symmetry_planes": list(scene.symmetry),
+        "solids": [s.describe() for s in scene.solids],
         "t_end": scene.t_end,
         "frame_dt_s": scene.frame_dt,
         "particles": sim.count,
@@ -136,7 +140,9 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
             write_pvd(os.path.join(out, "series.pvd"),
                       [(k * scene.frame_dt if k < n_frames else scene.t_end, part,
                         f"frames/{part}_{k:04d}.vtu")
-                       for k in range(frame + 1) for part in parts])
+                       for k in range(frame + 1) for part in parts
+                       if part != "solids" or os.path.exists(
+                           os.path.join(frames_dir, f"solids_{k:04d}.vtu"))])
             history.add(r)
             save_checkpoint(ckpt, sim.state(), frame)
         rows.append(r)
@@ -225,6 +231,11 @@ def _write_frame_files(sim: Simulation, frames_dir: str, frame: int, surfaces: b
                       sc.symmetry, sc.box)
     write_cell_fields(os.path.join(frames_dir, f"fields_{frame:04d}.vtu"), origin, sim.h,
                       fields, fields["fluid_fraction"] > 0)
+    if surfaces and sc.solids:
+        path = os.path.join(frames_dir, f"solids_{frame:04d}.vtu")
+        if not write_solids(path, sc.solids, sim.t, sim.h, sc.symmetry, sc.box) and \
+                os.path.exists(path):
+            os.remove(path)                  # (a resumed run: no solid at this frame now)
 
 
 class _Progress:
@@ -445,6 +456,23 @@ def _writable(out: str) -> None:
     except OSError as err:
         _user_error(f"cannot write to the output directory {out}: "
                     f"{err.strerror or err}")
+
+
+def exit_code(summary: dict) -> int:
+    """A scene command's exit code: 0 for a run that finished (at its end time or at rest),
+    1 for one that stopped. (A user's mistake exits with 2 before it runs.)"""
+    return 0 if summary.get("status") == "finished" else 1
+
+
+def first_crossing(rows, key: str, value: float) -> "float | None":
+    """The time (s) the history's column ``key`` first reached ``value`` from below, linear
+    between frames; None if it did not."""
+    for a, b in zip(rows, rows[1:]):
+        va, vb = float(a[key]), float(b[key])
+        if va < value <= vb:
+            ta, tb = float(a["t_s"]), float(b["t_s"])
+            return ta + (value - va) / (vb - va) * (tb - ta)
+    return None
 
 
 def scene_main(parser, argv, make_scene, measure, default_out: str, summarize=None,

@@ -174,3 +174,41 @@ class Union(Shape):
 
     def __repr__(self):
         return " | ".join(repr(s) for s in self.parts)
+
+
+class Offset(Shape):
+    """The shell of points between ``gap`` and ``gap + thickness`` (m) outside ``shape``,
+    cut to ``z_lo <= z <= z_hi`` (m): a mould around a fluid shape, open at top and bottom.
+    Its distance is a bound (the seeding and the solid cells read only its sign)."""
+
+    def __init__(self, shape: Shape, gap: float, thickness: float, z_lo: float, z_hi: float):
+        if not isinstance(shape, Shape):
+            raise TypeError(f"an offset shell needs a shape, got {shape!r}")
+        if not (math.isfinite(gap) and gap >= 0):
+            raise ValueError(f"shell gap must be >= 0 m, got {gap!r}")
+        self.shape = shape
+        self.gap = float(gap)
+        self.thickness = _positive(thickness, "shell thickness")
+        if not z_hi > z_lo:
+            raise ValueError(f"shell needs z_hi > z_lo, got {z_lo!r}, {z_hi!r}")
+        self.z_lo, self.z_hi = float(z_lo), float(z_hi)
+
+    def sdf(self, p):
+        p = np.asarray(p, dtype=float)
+        d = self.shape.sdf(p)
+        band = np.maximum(d - (self.gap + self.thickness), self.gap - d)
+        return np.maximum(band, np.maximum(self.z_lo - p[..., 2], p[..., 2] - self.z_hi))
+
+    def bounds(self):
+        lo, hi = self.shape.bounds()
+        r = self.gap + self.thickness
+        return (np.array([lo[0] - r, lo[1] - r, self.z_lo]),
+                np.array([hi[0] + r, hi[1] + r, self.z_hi]))
+
+    @property
+    def volume(self):
+        raise NotImplementedError("an offset shell's volume is not computed")
+
+    def __repr__(self):
+        return (f"Offset({self.shape!r}, gap={self.gap}, thickness={self.thickness}, "
+                f"z {self.z_lo}..{self.z_hi})")

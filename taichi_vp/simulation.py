@@ -32,10 +32,11 @@ from . import backend
 from . import levelset as ls
 from . import particles as pt
 from .boundaries import FREE_SLIP, KIND_CODES, SIDES, Walls, PERIODIC
-from .grid import MacGrid
+from .grid import MacGrid, FACE_SOLID
 from .layout import PAD, CELL_OFFSET
 from .rheology import Rheology
 from .shapes import Shape, Union
+from .solids import check_solids, solid_cells
 from .stress_solve import StressSolver, SolverOptions
 from . import operators as ops
 from . import reductions as red
@@ -64,6 +65,7 @@ _DEFAULTS = dict(
     supersample=2,            # sub-cells per axis of the supersample rule
     volume_correction=0.5,    # share of the fluid volume's error corrected per step (0: off)
     solver=None,              # SolverOptions (default tol 1e-4, max_cg 300, "ignore")
+    solids=None,              # a Solid or a list of them (taichi_vp.solids)
     name="scene",
 )
 _REQUIRED = ("box", "resolution", "shapes", "fluid", "density", "t_end")
@@ -76,7 +78,7 @@ class Scene:
     ``periodic``, ``symmetry``; unnamed sides are free-slip), ``gravity``, ``t_end``,
     ``frame_dt``, ``cfl``, ``substeps``, ``particles_per_axis``, ``transfer``,
     ``fraction_rule``, ``supersample``, ``phi_rule``, ``volume_correction``, ``solver``,
-    ``name``.
+    ``solids`` (obstacles, :class:`taichi_vp.solids.Solid`), ``name``.
 
     A shape may cross a symmetry plane (its mirror image is the rest of the fluid) but no
     other wall. Every parameter is checked here; a wrong one raises :class:`SceneError`."""
@@ -159,6 +161,18 @@ class Scene:
         if not isinstance(opts, SolverOptions):
             raise SceneError("solver must be a taichi_vp.SolverOptions")
         self.solver = opts
+        try:
+            self.solids = check_solids(p["solids"])
+        except ValueError as e:
+            raise SceneError(str(e)) from None
+        if self.solids and any(self.walls.periodic(d) for d in range(3)):
+            raise SceneError("solids with a periodic axis are not supported (a solid across "
+                             "the seam would not be seen from its other side)")
+        for s in self.solids:
+            if s.present(0.0) and not np.any(solid_cells([s], self.h, self.cells, 0.0)[0]):
+                raise SceneError(f"solid {s.name!r} covers no cell centre at h = "
+                                 f"{self.h:g} m (outside the box, or thinner than a cell: "
+                                 f"see taichi_vp.solids.vertical_bar)")
 
     @property
     def mirror_factor(self) -> int:
@@ -327,8 +341,20 @@ class Simulation:
         self.box_vec = ti.Vector([float(b) for b in sc.box])
         # CPU: sums in particle order (bit-reproducible); GPU: atomics
         self.deterministic = backend.current()["device"] in ("x64", "arm64")
+        self.t = 0.0
+        self.win = None
+        self._solid_code = self._solid_vel = None
+        self._solid_time = None
+        self._update_solids(0.0)
         seeds = pt.seed(sc.shape, sc.h, sc.box, sc.walls, sc.particles_per_axis)
+        if self._solid_code is not None and len(seeds):
+            # no fluid inside a solid's cells
+            cell = np.clip(np.floor(seeds / sc.h).astype(int), 0, np.array(sc.cells) - 1)
+            seeds = seeds[self._solid_code[cell[:, 0], cell[:, 1], cell[:, 2]] == 0]
         if len(seeds) == 0:
+            if self._solid_code is not None:
+                raise SceneError(f"no particle of {sc.shape!r} lies outside the solids' "
+                                 f"cells at h = {sc.h:g} m")
             raise SceneError(f"no particle fits inside {sc.shape!r} at h = {sc.h:g} m; "
                              f"raise the resolution")
         R = backend.real()
@@ -343,7 +369,6 @@ class Simulation:
         if sc.transfer == "apic":
             self.C = ti.Matrix.ndarray(3, 3, R, self.count)
             self.C.fill(0)
-        self.t = 0.0
         self.step_count = 0
         self.totals = RunTotals()
         self.last = None
@@ -356,6 +381,43 @@ class Simulation:
         self._calibrate_surface_offset()
         self.volume_initial = self.volume()
         self.shape_volume = sc.shape.volume
+
+    # -- the solids ------------------------------------------------------------------------
+    def _update_solids(self, t: float) -> bool:
+        """The solids' cells and velocities at time t, on the box and on the window;
+        returns whether they changed (always False without solids or when none moves)."""
+        solids = self.scene.solids
+        if not solids:
+            return False
+        changing = any(s.moving or s.until is not None for s in solids)
+        if self._solid_time is not None and not changing:
+            return False
+        code, vel = solid_cells(solids, self.h, self.scene.cells, t)
+        changed = (self._solid_code is None or not np.array_equal(code, self._solid_code)
+                   or not np.array_equal(vel, self._solid_vel))
+        self._solid_time = t
+        self._solid_code, self._solid_vel = code, vel
+        if self.win is not None and changed:
+            w = self.win
+            sl = tuple(slice(w.lo[d], w.lo[d] + w.n[d]) for d in range(3))
+            w.grid.set_solids(code[sl], vel[sl])
+        return changed and self.win is not None
+
+    def _solid_speed(self) -> float:
+        """The largest speed (m/s) of the solids present now (0 without)."""
+        return max((float(np.linalg.norm(s.velocity(self.t))) for s in self.scene.solids
+                    if s.present(self.t)), default=0.0)
+
+    def _solid_event(self, t_target: float) -> float:
+        """t_target, or the first time before it at which a solid goes."""
+        for s in self.scene.solids:
+            if s.until is not None and self.t < s.until - 1e-12 < t_target:
+                t_target = s.until
+        return t_target
+
+    def solid_cells(self) -> "np.ndarray | None":
+        """Per box cell the surface code of the solid in it now (0: none); None without."""
+        return None if self._solid_code is None else self._solid_code.copy()
 
     # -- the window ------------------------------------------------------------------------
     def _needed(self):
@@ -410,6 +472,9 @@ class Simulation:
                 mirror[2 * d + 1] = int(hi[d] == N[d])
         # every side but the symmetry planes (levelset.extrapolate)
         open_walls = [0 if SIDES[k] in self.scene.symmetry else 1 for k in range(6)]
+        if self._solid_code is not None:
+            sl = tuple(slice(lo[d], hi[d]) for d in range(3))
+            grid.set_solids(self._solid_code[sl], self._solid_vel[sl])
         solver = StressSolver(grid, self.scene.fluid, self.scene.density, self.scene.solver)
         S, R = grid.storage, grid.real
         return _Window(lo.copy(), n, grid, solver, ti.ndarray(R, S), ti.ndarray(R, S),
@@ -453,6 +518,7 @@ class Simulation:
         if self.C is not None:
             self.C.from_numpy(np.asarray(st["C"]))
         self.t = float(st["t"])
+        self._update_solids(self.t)
         self.step_count = int(st["step_count"])
         if "surface_offset" in st:
             self.surface_offset = float(st["surface_offset"])
@@ -478,7 +544,8 @@ class Simulation:
             ls.phi_averaged(self.x, w.phi, w.tmp, w.acc, origin, self.h,
                             self.averaged, self.cap, w.grid.walls_vec, w.mirror, self.box_vec,
                             self.radius if sc.phi_rule == "closed" else None,
-                            self.deterministic)
+                            self.deterministic,
+                            w.grid.solid_cell if w.grid.has_solids else None)
         else:
             ls.phi_from_particles(self.x, w.phi, origin, self.h, self.radius, self.cap,
                                   w.grid.walls_vec)
@@ -496,6 +563,7 @@ class Simulation:
         else:
             ls.fractions_supersample(w.phi, w.grid.w_cell, self.h, sc.supersample,
                                      w.grid.walls_vec, offset)
+        w.grid.clear_solid_cells()
         if masks:
             w.grid.rebuild_masks()
 
@@ -554,12 +622,15 @@ class Simulation:
                 raise FloatingPointError(f"step {self.step_count + 1}: {name} is not finite "
                                          f"at t = {self.t:.6g} s ({bad} values)")
         umax = pt.speed_max(self.v)
-        dt = self._choose_dt(umax, t_target)
+        # a solid moves no further than a cell in a step (its push-out reaches one cell),
+        # and a step ends where a solid goes
+        dt = self._choose_dt(max(umax, sc.cfl * self._solid_speed()),
+                             self._solid_event(t_target))
         t0 = time.perf_counter()
         # body force on the advected velocity, then the stress solve
         g = sc.gravity * dt
         _body_force(w.u_adv, w.solver.ustar, ti.Vector([float(c) for c in g]),
-                    w.grid.walls_vec)
+                    w.grid.face_kind, w.grid.u_solid)
         ti.sync()
         rate = self.divergence_target(dt)
         t1 = time.perf_counter()
@@ -576,6 +647,7 @@ class Simulation:
         ls.tag_from_weights(w.grid.w_face, w.tag, w.solver.vel)
         ls.extrapolate(w.solver.vel, w.tag, w.phi, self.layers, w.grid.walls_vec,
                        w.grid.w_cell, w.open_walls)
+        w.grid.impose_solid_velocity(w.solver.vel)
         ti.sync()
         t3 = time.perf_counter()
         # advection: particles take the new velocity (PIC; APIC: and its gradient, C) and
@@ -584,7 +656,14 @@ class Simulation:
         _mean(w.u_adv, w.solver.vel, w.u_mid)
         pt.grid_to_particles(self.x, self.v, w.solver.vel, origin, self.inv_h, self.C)
         pt.advect(self.x, self.v, w.u_mid, origin, self.inv_h, dt, sc.substeps, self.box_vec,
-                  self.walls_vec, 1e-6 * self.h)
+                  self.walls_vec, 1e-6 * self.h, w.grid.solid_cell, w.grid.solid_vel,
+                  w.grid.has_solids)
+        t_new = t_target if abs(t_target - (self.t + dt)) <= 1e-12 * max(1.0, t_target) \
+            else self.t + dt
+        if self._update_solids(t_new):
+            # the solids moved: particles they reached go to their surface
+            pt.push_out_of_solids(self.x, self.v, w.grid.solid_cell, w.grid.solid_vel, origin,
+                                  self.inv_h, 1e-6 * self.h)
         self._choose_window()
         self._particles_to_grid()
         ti.sync()
@@ -595,6 +674,7 @@ class Simulation:
         w = self.win
         ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
                        w.open_walls)
+        w.grid.impose_solid_velocity(w.u_adv)
         ti.sync()
         t6 = time.perf_counter()
         tm["body_force"] += t1 - t0
@@ -602,8 +682,7 @@ class Simulation:
         tm["extrapolation"] += (t3 - t2) + (t6 - t5)
         tm["advection"] += t4 - t3
         tm["surface"] += t5 - t4
-        self.t = t_target if abs(t_target - (self.t + dt)) <= 1e-12 * max(1.0, t_target) \
-            else self.t + dt
+        self.t = t_new
         self.step_count += 1
         tot = self.totals
         tot.steps += 1
@@ -651,6 +730,7 @@ class Simulation:
         w = self.win
         ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
                        w.open_walls)
+        w.grid.impose_solid_velocity(w.u_adv)
 
     def _particles_to_grid(self):
         w = self.win
@@ -737,14 +817,12 @@ def _copy_overlap(src, src_lo, src_n, dst, dst_lo, dst_n):
 
 @ti.kernel
 def _body_force(u_adv: ti.types.ndarray(), ustar: ti.types.ndarray(), gdt: ti.math.vec3,
-                walls: ops.walls_t):
-    """u* = u_adv + g dt on every face but the wall-normal ones (0)."""
-    n = ops._sizes(ustar)
+                kind: ti.types.ndarray(), us: ti.types.ndarray()):
+    """u* = u_adv + g dt on every face but the solid ones (the grid's face kinds: box walls'
+    normal faces, obstacles), which take their prescribed velocity."""
     for I in ti.grouped(ustar):
-        L = I - PAD
         for c in ti.static(range(3)):
-            on_wall = walls[2 * c] != PERIODIC and (L[c] == 0 or L[c] == n[c])
-            ustar[I][c] = ti.select(on_wall, 0.0, u_adv[I][c] + gdt[c])
+            ustar[I][c] = ti.select(kind[I][c] == FACE_SOLID, us[I][c], u_adv[I][c] + gdt[c])
 
 
 @ti.kernel

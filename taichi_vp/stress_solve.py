@@ -385,7 +385,7 @@ class StressSolver:
         self._shift = 0.0
         ops.fill_face_ghosts(self.ustar, g.walls_vec)
         _diag_b(g.w_stress, g.w_face_ghosted, self.diag_b, sdt * inv_h * inv_h)
-        ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.tv, 0.0,
+        ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, g.u_solid, self.tv, 0.0,
                                      False)
         ops.fill_face_ghosts(self.tv, g.walls_vec)
         ops.strain_plus_potential(self.tv, self.sigma, self.sigma, self.coef, g.w_stress,
@@ -471,12 +471,13 @@ class StressSolver:
         if listed and not self._periodic:
             return math.sqrt(_evaluate_listed(
                 self.act, self.n_act, self.sigma, self.ustar, g.w_cell, g.w_stress, g.w_face,
-                g.ok_face, self.coef, self.bt, self.vel, self.grad, self.diag_b,
+                g.ok_face, g.u_solid, self.coef, self.bt, self.vel, self.grad, self.diag_b,
                 self.cg.part, self.cg.part2, g.walls_vec, inv_h, sdt, self._shift,
                 self._model[0], *self._model[1], kappa, self.serial_kernels()))
         self._update_coefficients(self.sigma, kappa)
         self._divergence(self.sigma, self.bt)
-        ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, self.vel, sdt,
+        ops.velocity_from_divergence(self.bt, self.ustar, g.w_face, g.ok_face, g.u_solid, self.vel,
+                                     sdt,
                                      True)
         ops.fill_face_ghosts(self.vel, g.walls_vec)
         ops.strain_plus_potential(self.vel, self.sigma, self.sigma, self.coef, g.w_stress,
@@ -700,7 +701,7 @@ def _coefficients_at(sig: ti.template(), wc: ti.template(), I, n, kind: ti.templ
 def _evaluate_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray(),
                      ustar: ti.types.ndarray(), wc: ti.types.ndarray(),
                      ws: ti.types.ndarray(), wf: ti.types.ndarray(), fok: ti.types.ndarray(),
-                     coef: ti.types.ndarray(), bt: ti.types.ndarray(),
+                     us: ti.types.ndarray(), coef: ti.types.ndarray(), bt: ti.types.ndarray(),
                      vel: ti.types.ndarray(), grad: ti.types.ndarray(),
                      diag_b: ti.types.ndarray(), part: ti.types.ndarray(),
                      part2: ti.types.ndarray(), walls: ops.walls_t, inv_h: float, sdt: float,
@@ -718,7 +719,7 @@ def _evaluate_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray()
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
-        vel[I] = ops.velocity_at(bt, ustar, wf, fok, I, sdt, True)
+        vel[I] = ops.velocity_at(bt, ustar, wf, fok, us, I, sdt, True)
     for d in ti.static(range(3)):
         ops._fill_face_ghosts_axis(vel, walls, d, serial)
     ti.loop_config(serialize=serial)

@@ -71,8 +71,9 @@ def scene(fluid=None, *, lo=BLOCK[0], hi=BLOCK[1], res=RES, box=L, t_end=0.15, *
                     density=RHO, t_end=t_end, frame_dt=t_end, **kw)
 
 
-def step_checked(sc, *, energy=True, max_steps=100) -> Checked:
-    """Step a Simulation of ``sc`` to its end time, checking every step (module doc)."""
+def step_checked(sc, *, energy=True, max_steps=100, on_step=None) -> Checked:
+    """Step a Simulation of ``sc`` to its end time, checking every step (module doc);
+    ``on_step(sim, info)`` after each."""
     sim = vp.Simulation(sc)
     assert not sc.symmetry, "the particle sums below assume no mirror images"
     x0, v0 = sim.positions(), sim.velocities()
@@ -113,6 +114,8 @@ def step_checked(sc, *, energy=True, max_steps=100) -> Checked:
                 f"step {k}: the solve did not converge and gave no reason ({info.message!r})"
             rec.not_converged.append((k, info.residual, msg))
         rec.steps.append(info)
+        if on_step is not None:
+            on_step(sim, info)
     assert sim.totals.failures == len(rec.not_converged), \
         "the simulation's failure count disagrees with the non-converged steps"
     return rec

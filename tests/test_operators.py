@@ -28,12 +28,10 @@ def _apply_B(grid, u_padded, out):
     return out.to_numpy()
 
 
-@pytest.mark.parametrize("walls", sorted(WALLS))
-def test_divergence_is_adjoint_of_strain(walls, rng):
+def adjoint_gap(grid, rng):
+    """(<B u, s> - <u, B^T s>, the sum of |B u * s|) for random u on the unknown faces (wall
+    faces 0) and random s on the stress unknowns of the grid's current masks."""
     import taichi as ti
-    grid = vp.MacGrid((5, 4, 6), 0.1, WALLS[walls])
-    random_state(grid, rng)
-    # u on the unknown faces only (wall faces 0), sigma on the stress unknowns
     u = grid.faces_to_padded(*random_faces(grid, rng))
     wf = grid.w_face.to_numpy()
     u = np.where(wf > 0, u, 0.0)
@@ -48,7 +46,15 @@ def test_divergence_is_adjoint_of_strain(walls, rng):
     BTs = np.where(wf > 0, bt.to_numpy(), 0.0)
     lhs = float((Bu * s).sum())
     rhs = float((u * BTs).sum())
-    assert abs(lhs - rhs) <= 1e-12 * (abs(lhs) + np.abs(Bu * s).sum())
+    return lhs - rhs, abs(lhs) + np.abs(Bu * s).sum()
+
+
+@pytest.mark.parametrize("walls", sorted(WALLS))
+def test_divergence_is_adjoint_of_strain(walls, rng):
+    grid = vp.MacGrid((5, 4, 6), 0.1, WALLS[walls])
+    random_state(grid, rng)
+    gap, scale = adjoint_gap(grid, rng)
+    assert abs(gap) <= 1e-12 * scale
     assert np.count_nonzero(grid.w_stress.to_numpy()) > 50
 
 

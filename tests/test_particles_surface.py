@@ -95,7 +95,8 @@ def test_advection_is_second_order_in_a_rotation():
     x, v = _to_ti(xs), _to_ti(np.zeros_like(xs))
     box = ti.Vector([1.0, 1.0, 0.4])
     for _ in range(10):
-        pt.advect(x, v, a["vel"], ORIGIN, 1.0 / h, np.pi / 20, 5, box, grid.walls_vec, 1e-9)
+        pt.advect(x, v, a["vel"], ORIGIN, 1.0 / h, np.pi / 20, 5, box, grid.walls_vec, 1e-9,
+                  grid.solid_cell, grid.solid_vel, False)
     r0 = np.hypot(*(xs[:, :2] - c0).T)
     got = x.to_numpy()
     r1 = np.hypot(*(got[:, :2] - c0).T)
