@@ -16,7 +16,7 @@ import numpy as np
 
 import taichi_vp as vp
 from taichi_vp.runner import (scene_parser, scene_main, common_overrides, add_mix_options,
-                              mix_from_args)
+                              mix_from_args, exit_code)
 from taichi_vp.shapes import Sphere
 
 NAME = "falling_sphere"
@@ -82,10 +82,8 @@ def run_cli(argv=None) -> dict:
 
 
 def main(argv=None) -> int:
-    """The command line; returns the exit code: 0 for a run that finished (at its end time
-    or at rest), 1 for one that stopped. (A user's mistake exits with 2 before it runs.)"""
-    summary = run_cli(argv)
-    return 0 if summary.get("status") == "finished" else 1
+    """The command line; returns the exit code (runner.exit_code)."""
+    return exit_code(run_cli(argv))
 
 
 if __name__ == "__main__":
