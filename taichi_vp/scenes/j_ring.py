@@ -31,9 +31,13 @@ from taichi_vp.scenes import slump_test
 NAME = "j_ring"
 SUMMARY_KEYS = ("spread_mm", "blocking_step_mm", "height_centre_mm", "height_outside_mm",
                 "t500_s", "rest_time_s", "stopped_at_rest")
+# a stiff self-compacting concrete (Bingham): its layer outside the ring, 15-30 mm, is what
+# the paper quality's 10 mm cells still resolve. A fluid SCC (Y = 100 Pa, mubar 40 Pa s)
+# spreads to the box's corners in a layer of one draft cell, whose fractions then grow by
+# 60 % (docs/scenes/j_ring.md): give it --res 100.
 DENSITY = 2300.0
-MUBAR = 40.0
-YIELD_STRESS = 100.0
+MUBAR = 50.0
+YIELD_STRESS = 250.0
 RING_DIAMETER = 0.300    # m, the bars' axes
 BAR_DIAMETER = 0.018     # m
 BAR_HEIGHT = 0.100       # m
