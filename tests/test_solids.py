@@ -301,3 +301,22 @@ def test_bad_solids_are_refused_with_the_reason():
         vp.Simulation(scene(lo=(0.04, 0.0, 0.0), hi=(0.06, L, 0.02), solids=[vp.Solid(bar)]))
     with pytest.raises(ValueError, match="until"):
         vp.Solid(bar, until=-1.0)
+
+
+@pytest.mark.parametrize("surface", ["no_slip", "free_slip"])
+def test_a_no_slip_solid_drags_the_fluid_a_free_slip_one_does_not(surface):
+    """A floor slab sliding at 5 cm/s under a layer at rest: a no-slip one drags the fluid
+    along (its velocity inside the solid enters the strain of the edges on its surface), a
+    free-slip one leaves it at rest (tangential faces inside it are not read: measured
+    1.4e-5 m/s at most, the solve's tolerance)."""
+    slab = vp.Solid(vp.Box((-1.0, -1.0, 0.0), (2.0, 2.0, 0.02)), velocity=(0.05, 0.0, 0.0),
+                    surface=surface, name="slab")
+    sc = scene(lo=(0.0, 0.0, 0.02), hi=(L, L, 0.05), t_end=0.1, solids=[slab],
+               fluid=vp.newtonian(1.0))
+    sim = vp.Simulation(sc)
+    sim.run_to(0.1)
+    vx = sim.velocities()[:, 0]
+    if surface == "no_slip":
+        assert vx.mean() > 0.005 and vx.max() <= 0.05 + 1e-9
+    else:                     # at rest to the solve's tolerance: a thousandth of the slab's
+        assert np.abs(vx).max() < 1e-3 * 0.05
