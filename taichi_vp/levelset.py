@@ -55,6 +55,7 @@ import taichi as ti
 from . import backend
 from .boundaries import PERIODIC
 from .solids import mirrored
+from .grid import FACE_SOLID
 from .layout import PAD
 from . import operators as ops
 
@@ -485,10 +486,13 @@ def _face_phi(phi: ti.template(), L, c: ti.template(), n, walls):
 @ti.kernel
 def _extrapolate_layer(vel: ti.types.ndarray(), tag: ti.types.ndarray(),
                        phi: ti.types.ndarray(), layer: ti.i32, walls: ops.walls_t,
-                       wc: ti.types.ndarray(), open_walls: ops.walls_t) -> ti.i32:
+                       wc: ti.types.ndarray(), open_walls: ops.walls_t,
+                       kind: ti.types.ndarray()) -> ti.i32:
     """Faces with tag 0 next to faces with 0 < tag <= layer get the upwind average and tag
-    layer + 1 (wall-normal faces too on the sides with ``open_walls`` 1, where the cell
-    inside holds no fluid, ``wc`` = 0). Returns how many faces were set."""
+    layer + 1, except solid faces (the grid's face kinds: a solid's faces take its velocity
+    afterwards, MacGrid.impose_solid_velocity); a box wall's normal faces are extrapolated
+    too on the sides with ``open_walls`` 1, where the cell inside holds no fluid (``wc`` =
+    0). Returns how many faces were set."""
     n = ops._sizes(phi)
     count = 0
     for I in ti.grouped(ti.ndrange(n[0] + 1, n[1] + 1, n[2] + 1)):
@@ -498,8 +502,10 @@ def _extrapolate_layer(vel: ti.types.ndarray(), tag: ti.types.ndarray(),
                 if ti.static(d != c):
                     if I[d] > n[d] - 1:
                         valid = False
-            wall = walls[2 * c] != PERIODIC and (I[c] == 0 or I[c] == n[c])
-            if wall:
+            wall = False
+            if valid:
+                wall = kind[I + PAD][c] == FACE_SOLID
+            if wall and (I[c] == 0 or I[c] == n[c]):
                 side = ti.select(I[c] == 0, 2 * c, 2 * c + 1)
                 inner = I - ti.select(I[c] == 0, 0, 1) * ti.Vector.unit(3, c, ti.i32)
                 if open_walls[side] == 1 and wc[inner + PAD] == 0.0:
@@ -543,9 +549,10 @@ def tag_from_weights(w: ti.types.ndarray(), tag: ti.types.ndarray(), vel: ti.typ
             vel[I][c] = ti.select(known, vel[I][c], 0.0)
 
 
-def extrapolate(vel, tag, phi, layers, walls, wc, open_walls):
+def extrapolate(vel, tag, phi, layers, walls, wc, open_walls, kind):
     """Extend the faces with tag 1 by ``layers`` layers; the rest of the air is 0; then the
-    ghost faces are filled from the walls.
+    ghost faces are filled from the walls. ``kind``: the grid's face kinds
+    (MacGrid.face_kind); solid faces are not extended into.
 
     ``open_walls`` (1 per side, a 6-vector): the sides whose wall-normal faces take the
     extrapolated velocity where the cell inside holds no fluid (``wc`` = 0: air touches the
@@ -555,7 +562,7 @@ def extrapolate(vel, tag, phi, layers, walls, wc, open_walls):
     displacement agree (the landing step's energy; the advection stops it at the wall).
     Symmetry planes stay 0: the mirrored fluid cancels the normal velocity there."""
     for layer in range(1, layers + 1):
-        if _extrapolate_layer(vel, tag, phi, layer, walls, wc, open_walls) == 0:
+        if _extrapolate_layer(vel, tag, phi, layer, walls, wc, open_walls, kind) == 0:
             break
     ops.fill_face_ghosts(vel, walls)
 

@@ -646,7 +646,7 @@ class Simulation:
                     f"{name} is not finite in {bad} values ({info.message})")
         ls.tag_from_weights(w.grid.w_face, w.tag, w.solver.vel)
         ls.extrapolate(w.solver.vel, w.tag, w.phi, self.layers, w.grid.walls_vec,
-                       w.grid.w_cell, w.open_walls)
+                       w.grid.w_cell, w.open_walls, w.grid.face_kind)
         w.grid.impose_solid_velocity(w.solver.vel)
         ti.sync()
         t3 = time.perf_counter()
@@ -673,7 +673,7 @@ class Simulation:
         t5 = time.perf_counter()
         w = self.win
         ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
-                       w.open_walls)
+                       w.open_walls, w.grid.face_kind)
         w.grid.impose_solid_velocity(w.u_adv)
         ti.sync()
         t6 = time.perf_counter()
@@ -729,7 +729,7 @@ class Simulation:
         self._surface()
         w = self.win
         ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
-                       w.open_walls)
+                       w.open_walls, w.grid.face_kind)
         w.grid.impose_solid_velocity(w.u_adv)
 
     def _particles_to_grid(self):

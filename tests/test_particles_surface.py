@@ -195,7 +195,7 @@ def test_extrapolation_copies_along_the_normal():
     known_top = {}
     wf = grid.w_face.to_numpy()
     ls.extrapolate(a["vel"], a["tag"], a["phi"], 4, grid.walls_vec, grid.w_cell,
-                   ti.Vector([1] * 6, dt=ti.i32))
+                   ti.Vector([1] * 6, dt=ti.i32), grid.face_kind)
     got = a["vel"].to_numpy()
     for c in (0, 1):
         # the highest active face in each column, and the four above it
