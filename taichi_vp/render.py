@@ -146,7 +146,11 @@ def _top(surf, key):
 
 
 def _label(summary):
+    """The run's fluid name for titles: the scene name less its scene's prefix."""
     name = summary.get("scene", "")
+    for prefix in ("l_box_", "j_ring_", "slump_", "sphere_"):
+        if name.startswith(prefix):
+            return name[len(prefix):]
     return name.split("_", 1)[1] if "_" in name else summary.get("fluid_kind", name)
 
 

@@ -32,8 +32,9 @@ def _particles_in_solids(sim) -> int:
 def test_a_quick_lift_approaches_the_instant_lift():
     """The slump test with --lift-time T: the mould (a solid frustum shell rising at H/T) holds
     the cone while it rises, no particle ever inside it, and it is gone at T; as T goes to 0
-    the slump and spread approach the instant lift's (measured at 16 cells, to 0.4 s: 0.01 s
-    within 0.1 mm of it, 0.3 s about 5 mm short)."""
+    the slump and spread approach the instant lift's (measured at 16 cells, to 0.4 s: the
+    0.01 s lift 1.0 mm short of it, the 0.3 s lift 6.7 mm; part of the 1.0 mm is the time
+    step, 6 steps against 16: at 24 cells with 0.02 s frames it is 0.2 mm)."""
     t_end = 0.4
     out = {}
     for T in (0.0, 0.01, 0.3):

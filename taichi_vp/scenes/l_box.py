@@ -1,6 +1,6 @@
 """The L-box test of self-compacting concrete (EN 12350-10): passing ability through bars.
 
-The box, inside (after the standard's figure; set ``--length`` etc. for another apparatus):
+The box, inside (after the standard's figure; the dimensions are the module's constants):
 200 mm wide; a vertical section 100 mm deep and 600 mm high, filled with the concrete; a
 horizontal trough 150 mm high reaching 700 mm from the back of the vertical section; between
 them a wall down to 150 mm above the floor, where the gate opens (at t = 0 here) and the bars
@@ -71,17 +71,21 @@ def build(fluid="bingham", res: int = 70, t_end: float = 3.0, frame_dt: float = 
     rheology, name = ((vp.paper_fluid(fluid, MUBAR, YIELD_STRESS), fluid)
                       if isinstance(fluid, str) else (fluid, label or fluid.name))
     wall_sides = {"x-": walls, "x+": walls, "y-": walls, "z-": walls, "y+": "symmetry"}
-    solids = [vp.Solid(Box((DEPTH, -h, OPENING), (DEPTH + WALL, 0.5 * WIDTH + h, HEIGHT + h)),
+    # the gate's top on a cell face (at 20 mm cells 150 mm is a cell centre, which neither
+    # the wall nor the bars would take: a slot over the bars)
+    gate = round(OPENING / h) * h
+    solids = [vp.Solid(Box((DEPTH, -h, gate), (DEPTH + WALL, 0.5 * WIDTH + h, HEIGHT + h)),
                        surface=walls, name="wall")]
     x_bar = DEPTH + 0.5 * WALL
     for k, y in enumerate(BARS[bars]):
-        solids.append(vp.Solid(vertical_bar(x_bar, y, 0.5 * BAR_DIAMETER, 0.0, OPENING, h),
+        solids.append(vp.Solid(vertical_bar(x_bar, y, 0.5 * BAR_DIAMETER, 0.0, gate, h),
                                surface=walls, name=f"bar{k}"))
     scene = vp.Scene(box=size, resolution=resolution,
                      shapes=Box((0.0, 0.0, 0.0), (DEPTH, 0.5 * WIDTH, HEIGHT)),
                      fluid=rheology, density=density, walls=wall_sides, t_end=t_end,
                      frame_dt=frame_dt, name=f"l_box_{name}", solids=solids, **overrides)
     scene.info = {"bars": bars, "bar_diameter_m": BAR_DIAMETER, "walls": walls,
+                  "opening_m": gate,
                   "gap_mm": gaps_mm(scene), "camera": camera()}
     return scene
 
