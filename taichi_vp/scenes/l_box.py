@@ -3,7 +3,8 @@
 The box, inside (after the standard's figure; the dimensions are the module's constants):
 200 mm wide; a vertical section 100 mm deep and 600 mm high, filled with the concrete; a
 horizontal trough 150 mm high reaching 700 mm from the back of the vertical section; between
-them a wall down to 150 mm above the floor, where the gate opens (at t = 0 here) and the bars
+them a wall (20 mm, or a cell if that is more) down to 150 mm above the floor, where the
+gate opens (at t = 0 here) and the bars
 stand: 3 bars of 12 mm with 41 mm gaps, or 2 with 59 mm gaps (``--bars``; 0: no bars). Half
 the box is modelled (a symmetry plane along the middle of its width).
 
@@ -74,9 +75,10 @@ def build(fluid="bingham", res: int = 70, t_end: float = 3.0, frame_dt: float = 
     # the gate's top on a cell face (at 20 mm cells 150 mm is a cell centre, which neither
     # the wall nor the bars would take: a slot over the bars)
     gate = round(OPENING / h) * h
-    solids = [vp.Solid(Box((DEPTH, -h, gate), (DEPTH + WALL, 0.5 * WIDTH + h, HEIGHT + h)),
+    wall = max(WALL, h)           # at least a cell, or the grid would not see it
+    solids = [vp.Solid(Box((DEPTH, -h, gate), (DEPTH + wall, 0.5 * WIDTH + h, HEIGHT + h)),
                        surface=walls, name="wall")]
-    x_bar = DEPTH + 0.5 * WALL
+    x_bar = DEPTH + 0.5 * wall
     for k, y in enumerate(BARS[bars]):
         solids.append(vp.Solid(vertical_bar(x_bar, y, 0.5 * BAR_DIAMETER, 0.0, gate, h),
                                surface=walls, name=f"bar{k}"))
@@ -96,7 +98,7 @@ def gaps_mm(scene) -> list:
     from taichi_vp.solids import solid_cells
 
     code, _ = solid_cells(scene.solids, scene.h, scene.cells, 0.0)
-    i = int((DEPTH + 0.5 * WALL) / scene.h)
+    i = int((DEPTH + 0.5 * max(WALL, scene.h)) / scene.h)
     row = code[i, :, 0] > 0
     row = np.concatenate([row, row[::-1]])
     gaps, run = [], 0
@@ -133,7 +135,7 @@ def measure(sim) -> dict:
 
     h1 = mean_depth(x < DEPTH)
     h2 = mean_depth(x > LENGTH - 0.02)
-    front = float(sim.positions()[:, 0].max()) + sim.radius - (DEPTH + WALL)
+    front = float(sim.positions()[:, 0].max()) + sim.radius - (DEPTH + max(WALL, sim.h))
     return {"h1_mm": 1000.0 * h1, "h2_mm": 1000.0 * h2,
             "blocking_ratio": h2 / h1 if h1 > 0 else 0.0, "front_mm": 1000.0 * max(front, 0.0)}
 
