@@ -645,9 +645,7 @@ class Simulation:
                     f"step {self.step_count + 1} (t = {self.t:.6g} s, dt = {dt:.3g} s): the "
                     f"{name} is not finite in {bad} values ({info.message})")
         ls.tag_from_weights(w.grid.w_face, w.tag, w.solver.vel)
-        ls.extrapolate(w.solver.vel, w.tag, w.phi, self.layers, w.grid.walls_vec,
-                       w.grid.w_cell, w.open_walls, w.grid.face_kind)
-        w.grid.impose_solid_velocity(w.solver.vel)
+        self._extend(w.solver.vel)
         ti.sync()
         t3 = time.perf_counter()
         # advection: particles take the new velocity (PIC; APIC: and its gradient, C) and
@@ -672,9 +670,7 @@ class Simulation:
         ti.sync()
         t5 = time.perf_counter()
         w = self.win
-        ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
-                       w.open_walls, w.grid.face_kind)
-        w.grid.impose_solid_velocity(w.u_adv)
+        self._extend(w.u_adv)
         ti.sync()
         t6 = time.perf_counter()
         tm["body_force"] += t1 - t0
@@ -728,9 +724,15 @@ class Simulation:
         self._particles_to_grid()
         self._surface()
         w = self.win
-        ls.extrapolate(w.u_adv, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
+        self._extend(w.u_adv)
+
+    def _extend(self, vel):
+        """vel (the window's faces, tagged in w.tag) extrapolated into the air, and the
+        solids' velocities on their faces."""
+        w = self.win
+        ls.extrapolate(vel, w.tag, w.phi, self.layers, w.grid.walls_vec, w.grid.w_cell,
                        w.open_walls, w.grid.face_kind)
-        w.grid.impose_solid_velocity(w.u_adv)
+        w.grid.impose_solid_velocity(vel)
 
     def _particles_to_grid(self):
         w = self.win
