@@ -73,6 +73,28 @@ def numpy_real():
     return np.float64 if _state["precision"] == "f64" else np.float32
 
 
+CPU_DEVICES = ("x64", "arm64")
+
+
+def on_cpu() -> bool:
+    """Whether Taichi runs on the CPU (after :func:`init`)."""
+    return _state["device"] in CPU_DEVICES
+
+
+def cpu_threads() -> int:
+    """The threads of Taichi's CPU thread pool (``cpu_max_num_threads``)."""
+    return int(ti.lang.impl.current_cfg().cpu_max_num_threads)
+
+
+def small_loops_serial(serial: bool = False) -> bool:
+    """Whether a loop over a plane of the window (the ghost layers) or over the chunk sums
+    of a reduction runs on one thread: where ``serial`` says so, and always on a CPU, where
+    handing a loop to the thread pool costs 55-90 us whatever its size
+    (docs/bench_threads.md), more than such a loop's work. On a GPU they are parallel.
+    (Evaluated when a kernel is compiled: ``ti.static(small_loops_serial(serial))``.)"""
+    return bool(serial) or on_cpu()
+
+
 def current() -> dict:
     """The arch asked for, the device Taichi runs on (``x64``, ``cuda``, ...) and the
     precision in force (None before :func:`init`)."""

@@ -19,6 +19,7 @@ padded faces and folded, so ``<B u, s> = <u, B^T s>`` holds to round-off for eve
 
 import taichi as ti
 
+from . import backend
 from .boundaries import NO_SLIP, PERIODIC
 from .layout import PAD, STRAIN_STENCIL, EDGE_CELLS, CELL_EDGES, STRESS_OFFSET
 from .reductions import sum_listed
@@ -72,7 +73,7 @@ def fold_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
 
 @ti.func
 def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: ti.template()):
-    ti.loop_config(serialize=serial)
+    ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
     for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
         nd = vel.shape[d] - 2 * PAD - 1
         kind_lo = walls[2 * d]
@@ -97,7 +98,7 @@ def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: 
 
 @ti.func
 def _fold_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: ti.template()):
-    ti.loop_config(serialize=serial)
+    ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
     for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
         nd = vel.shape[d] - 2 * PAD - 1
         kind_lo = walls[2 * d]
@@ -135,7 +136,7 @@ def fill_cell_ghosts(a: ti.types.ndarray(), walls: walls_t):
 def fill_cell_ghosts_f(a: ti.template(), walls, serial: ti.template()):
     """:func:`fill_cell_ghosts` as stages of a larger kernel (call at kernel level)."""
     for d in ti.static(range(3)):
-        ti.loop_config(serialize=serial)
+        ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
         for p, q in ti.ndrange(a.shape[_OTHER[d][0]], a.shape[_OTHER[d][1]]):
             nd = a.shape[d] - 2 * PAD - 1
             if walls[2 * d] == PERIODIC:
@@ -156,7 +157,7 @@ def fill_stress_ghosts(sig: ti.types.ndarray(), walls: walls_t):
 def fill_stress_ghosts_f(sig: ti.template(), walls, serial: ti.template()):
     """:func:`fill_stress_ghosts` as stages of a larger kernel (call at kernel level)."""
     for d in ti.static(range(3)):
-        ti.loop_config(serialize=serial)
+        ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
         for p, q in ti.ndrange(sig.shape[_OTHER[d][0]], sig.shape[_OTHER[d][1]]):
             nd = sig.shape[d] - 2 * PAD - 1
             if walls[2 * d] == PERIODIC:

@@ -27,12 +27,27 @@ from .reductions import CHUNK, sum_listed
 # the scalars the CG loop keeps on the device
 RZ, BETA, ALPHA, RR, STATE, ITS, PAP, RZ_NEXT = range(8)
 N_SCALARS = 8
-# listed indices from which the CG loops run in parallel on a CPU (see PCG.parallel_min)
+# listed indices from which the CG loops run in parallel on a CPU of more than two threads
+# (see parallel_min); with two threads or fewer they never do
 PARALLEL_MIN = 30000
+NEVER = 2 ** 31 - 1
 # CG iterations per launch with a diagonal preconditioner (the kernel holds their stages)
 UNROLL = 2
 # STATE values
 RUNNING, CONVERGED, BREAKDOWN, CAPPED = 0, 1, 2, 3
+
+
+def parallel_min() -> int:
+    """Listed indices below which the CG kernel and the Newton loop's listed kernels run on
+    one thread. On a GPU: 0 (always parallel). On a CPU of two threads or fewer: never
+    parallel. On this project's 2-core VM one thread was faster at every size measured, up
+    to the 128^3 slump's 34,603 listed indices (5.1 ms an iteration against 5.4 ms on two;
+    docs/bench_cg.md): a parallel loop costs 55-90 us to hand to the thread pool whatever
+    its size, and two threads ran even a compute-bound loop of 1e7 doubles only 1.6x faster
+    (docs/bench_threads.md). On more threads: PARALLEL_MIN, an estimate (not measured)."""
+    if not backend.on_cpu():
+        return 0
+    return NEVER if backend.cpu_threads() <= 2 else PARALLEL_MIN
 
 
 class PCG:
@@ -48,10 +63,7 @@ class PCG:
         self.part2_v = ti.Vector.ndarray(2, real, size // CHUNK + 1)
         self.scal = ti.ndarray(real, N_SCALARS)            # see RZ .. RZ_NEXT
         self.check_every = 4      # CG iterations between reads of the device scalars
-        # listed indices below which the CG kernel runs on one thread: on the 2-core test VM
-        # a parallel loop costs ~55 us to dispatch, more than its work at the slump's size
-        self.parallel_min = PARALLEL_MIN if backend.current()["device"] in ("x64", "arm64") \
-            else 0
+        self.parallel_min = parallel_min()
 
     def clear(self) -> None:
         """Zero the vectors (off the listed indices they must stay 0)."""

@@ -7,6 +7,7 @@ inputs give bit-identical results on the CPU however the threads are scheduled.
 
 import taichi as ti
 
+from . import backend
 from .layout import PAD
 
 
@@ -105,11 +106,11 @@ CHUNK = 64   # entries per partial sum of a listed reduction
 @ti.func
 def sum_listed(part: ti.template(), part2: ti.template(), n, serial: ti.template()):
     """The sum of part[0 .. n) (scalars or vectors) in a fixed order: chunks of CHUNK in
-    parallel (or serially), then the chunk sums serially (call at kernel level, after the
+    parallel on a GPU (serially on a CPU, or where ``serial``), then the chunk sums serially (call at kernel level, after the
     loop that fills part; part2 holds at least ceil(n / CHUNK) entries). The order, and so
     the result, is the same either way."""
     nch = (n + CHUNK - 1) // CHUNK
-    ti.loop_config(serialize=serial)
+    ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
     for c in range(nch):
         s = part[c * CHUNK] * 0.0
         for k in range(c * CHUNK, ti.min(n, (c + 1) * CHUNK)):

@@ -218,8 +218,9 @@ def test_multigrid_solves_the_pressure_with_fewer_iterations():
 
 @pytest.mark.parametrize("precond", ["jacobi", "multigrid"])
 def test_parallel_kernels_give_the_serial_solve(precond):
-    """The CG and Newton-loop kernels run on one thread below pcg.PARALLEL_MIN listed
-    indices on a CPU and in parallel otherwise (always on a GPU): both give the same solve
+    """The CG and Newton-loop kernels run on one thread below pcg.parallel_min() listed
+    indices (on a CPU of two threads: always) and in parallel otherwise (always on a GPU):
+    both give the same solve
     to round-off (the sums are taken in the same order; the compiled loops may round
     differently), so the GPU's path is exercised here. A race or a stage that misses a
     barrier would be off by far more."""
