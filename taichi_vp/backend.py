@@ -89,7 +89,7 @@ def cpu_threads() -> int:
 def small_loops_serial(serial: bool = False) -> bool:
     """Whether a loop over a plane of the window (the ghost layers) or over the chunk sums
     of a reduction runs on one thread: where ``serial`` says so, and always on a CPU, where
-    handing a loop to the thread pool costs 55-90 us whatever its size
+    handing a loop to the thread pool costs 40-100 us whatever its size
     (docs/bench_threads.md), more than such a loop's work. On a GPU they are parallel.
     (Evaluated when a kernel is compiled: ``ti.static(small_loops_serial(serial))``.)"""
     return bool(serial) or on_cpu()

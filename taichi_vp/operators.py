@@ -299,8 +299,8 @@ def hessian_stages(act: ti.template(), n, x: ti.template(), sig: ti.template(),
     then the strain of tv2 plus the potential's curvature at every listed index. Elsewhere
     every weight within reach is 0, so out is 0 there (and x off the list, not an
     unknown, has no effect). coef's other entries must be current (see _cell_coefficients).
-    serial: run every loop on one thread (see taichi_vp.pcg: below PARALLEL_MIN listed
-    indices a CPU's thread-pool dispatch costs more than the work)."""
+    serial: run every loop on one thread (see taichi_vp.pcg.parallel_min: on a CPU the
+    thread pool's dispatch of a loop costs more than a stage's work)."""
     if ti.static(periodic):   # (without a periodic axis both ghost fills change nothing)
         fill_stress_ghosts_f(x, walls, serial)
     divergence_listed_stages(act, n, x, ws, tv, walls, inv_h, serial)

@@ -40,11 +40,11 @@ RUNNING, CONVERGED, BREAKDOWN, CAPPED = 0, 1, 2, 3
 def parallel_min() -> int:
     """Listed indices below which the CG kernel and the Newton loop's listed kernels run on
     one thread. On a GPU: 0 (always parallel). On a CPU of two threads or fewer: never
-    parallel. On this project's 2-core VM one thread was faster at every size measured, up
-    to the 128^3 slump's 34,603 listed indices (5.1 ms an iteration against 5.4 ms on two;
-    docs/bench_cg.md): a parallel loop costs 55-90 us to hand to the thread pool whatever
-    its size, and two threads ran even a compute-bound loop of 1e7 doubles only 1.6x faster
-    (docs/bench_threads.md). On more threads: PARALLEL_MIN, an estimate (not measured)."""
+    parallel. On this project's 2-core VM the 128^3 slump to 0.1 s (34,603 listed indices)
+    took 174, 181 and 168 s with them on one thread, and 245, 176 and 200 s with them in
+    parallel (docs/performance.md): no faster when the machine was quiet, much slower when
+    it was not, since a parallel loop costs 40-100 us to hand to the thread pool whatever its
+    size (docs/bench_threads.md). On more threads: PARALLEL_MIN, an estimate (not measured)."""
     if not backend.on_cpu():
         return 0
     return NEVER if backend.cpu_threads() <= 2 else PARALLEL_MIN

@@ -1,6 +1,6 @@
 """Time per CG iteration of the stress solve against its memory-traffic bound.
 
-    python tools/bench_cg.py --res 50 100 --out docs/bench_cg.md
+    python tools/bench_cg.py --res 50 100 --both
 
 For each resolution the Bingham slump is stepped to ``--t`` (default 0.1 s), then the CG
 kernel of that step's last Newton matrix is launched on its own, running (no convergence:
@@ -13,7 +13,7 @@ read and write at least once (every array it touches, 8-byte reals, 6 per stress
 face vector, 4 per cell coefficient, plus the 12-byte index of the list in each stage; a
 neighbour's value is taken as cached: the stencils are not counted twice), and the copy
 bandwidth measured in the same run by a Taichi kernel copying an array as large as the
-CG's working set, run the same way as the CG kernel (one thread below PCG.parallel_min
+CG's working set, run the same way as the CG kernel (one thread below pcg.parallel_min()
 listed indices), and by numpy on 256 MiB (memory, not cache). The
 kernel's launches include its Python-side argument handling (the iterations run
 ``pcg.UNROLL`` to a launch, as in the solver).
@@ -26,6 +26,8 @@ import statistics
 import subprocess
 import sys
 import time
+
+from _report import publish
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -126,7 +128,9 @@ def main(argv=None):
     ap.add_argument("--per-batch", type=int, default=40)
     ap.add_argument("--both", action="store_true",
                     help="also run each case with the other threading choice")
-    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "bench_cg.md"))
+    ap.add_argument("--out", default="",
+                    help="also write the table to this file (docs/bench_cg.md quotes the "
+                         "tables, with what they show; it is not overwritten by default)")
     args = ap.parse_args(argv)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                             capture_output=True, text=True).stdout.strip()
@@ -155,12 +159,7 @@ def main(argv=None):
             f"{r['bw_cache'] / 1e9:.1f} | {r['bound_cache_ms']:.3f} | "
             f"{r['run_ms'] / r['bound_cache_ms']:.2f} | {r['bw_mem'] / 1e9:.1f} | "
             f"{r['bound_mem_ms']:.3f} | {r['run_ms'] / r['bound_mem_ms']:.2f} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out + ".part", "w") as f:
-            f.write(text)
-        os.replace(args.out + ".part", args.out)
+    publish("\n".join(lines) + "\n", args.out)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,9 @@ import platform
 import statistics
 import subprocess
 import sys
+import tempfile
+
+from _report import publish
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -72,8 +75,13 @@ print(f"RESULT {per * 1e6:.3f}")
 
 
 def probe(threads: int, mode: str, n: int, reps: int) -> float:
-    out = subprocess.run([sys.executable, "-c", PROBE, str(threads), mode, str(n), str(reps)],
-                         capture_output=True, text=True, check=True).stdout
+    # (from a file: Taichi reads a kernel's source, which ``python -c`` does not keep)
+    with tempfile.TemporaryDirectory() as tmp:
+        script = os.path.join(tmp, "probe.py")
+        with open(script, "w") as f:
+            f.write(PROBE)
+        out = subprocess.run([sys.executable, script, str(threads), mode, str(n), str(reps)],
+                             capture_output=True, text=True, check=True).stdout
     return float(next(l for l in out.splitlines() if l.startswith("RESULT")).split()[1])
 
 
@@ -87,7 +95,10 @@ def main(argv=None):
     cores = os.cpu_count() or 1
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                             capture_output=True, text=True).stdout.strip()
-    lines = [f"Made by `python tools/bench_threads.py` at commit `{commit}` on "
+    lines = ["# What a second CPU thread buys at the stress solve's sizes", "",
+             "Measured by `tools/bench_threads.py` (its docstring says how); what it means "
+             "for the solver is in docs/performance.md (issue 11, the threads).", "",
+             f"Made by `python tools/bench_threads.py` at commit `{commit}` on "
              f"{platform.node()} ({platform.machine()}, {cores} cores), Taichi CPU, f64; "
              "medians of 7 batches, a fresh process each.", "",
              "Dispatch: time per range loop of a trivial update (us).", "",
@@ -105,12 +116,7 @@ def main(argv=None):
         t1 = probe(1, "compute", n, reps)
         tn = probe(cores, "compute", n, reps)
         lines.append(f"| {n:.0e} | {t1 / 1e3:.3f} | {tn / 1e3:.3f} | {t1 / tn:.2f} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out + ".part", "w") as f:
-            f.write(text)
-        os.replace(args.out + ".part", args.out)
+    publish("\n".join(lines) + "\n", args.out)
 
 
 if __name__ == "__main__":
