@@ -27,7 +27,7 @@ import subprocess
 import sys
 import time
 
-from _report import publish
+from _common import bingham_slump_at, publish
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -52,14 +52,9 @@ def bytes_per_index() -> int:
 def measure(res: int, t: float, batches: int, per_batch: int, serial=None) -> dict:
     import numpy as np
     import taichi as ti
-    import taichi_vp as vp
     from taichi_vp import pcg
-    from taichi_vp.scenes import slump_test
 
-    vp.init("cpu", "f64")
-    sim = vp.Simulation(slump_test.build("bingham", res, t, t))
-    while sim.t < t - 1e-12:
-        sim.step()
+    sim = bingham_slump_at(res, t)
     so = sim.win.solver
     cg = so.cg
     dt = sim.last.dt

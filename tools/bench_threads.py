@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 
-from _report import publish
+from _common import publish
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

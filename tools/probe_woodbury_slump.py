@@ -32,6 +32,8 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from _common import bingham_slump_at  # noqa: E402
+
 
 def cg(A, b, M, rtol, maxit):
     x = np.zeros_like(b)
@@ -58,15 +60,10 @@ def cg(A, b, M, rtol, maxit):
 
 
 def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient"):
-    import taichi_vp as vp
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
-    from taichi_vp.scenes import slump_test
 
-    vp.init("cpu", "f64")
-    sim = vp.Simulation(slump_test.build("bingham", res, t, t))
-    while sim.t < t - 1e-12:
-        sim.step()
+    sim = bingham_slump_at(res, t)
     so = sim.win.solver
     g = so.grid
     sdt = sim.last.dt / so.density
