@@ -54,10 +54,9 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None) -> di
     import taichi as ti
     from taichi_vp import pcg
 
-    sim = bingham_slump_at(res, t)
+    sim, dt = bingham_slump_at(res, t)
     so = sim.win.solver
     cg = so.cg
-    dt = sim.last.dt
     args = so.hessian_args(dt / so.density)
     n = so.n_act
     serial = n < cg.parallel_min if serial is None else serial

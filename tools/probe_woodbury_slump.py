@@ -1,31 +1,46 @@
 """The velocity-space (Woodbury) preconditioner on the solver's own Newton matrix: a probe.
 
     python tools/probe_woodbury_slump.py --res 26 36 50 --rtol 1e-2
+    python tools/probe_woodbury_slump.py --res 26 36 50 --rtol 1e-3 --rhs random
+    python tools/probe_woodbury_slump.py --res 26 36 50 --rtol 1e-3 --rhs random --inner mgcg
+    python tools/probe_woodbury_slump.py --res 26 36 50 --spectrum
 
-For each resolution the paper's Bingham slump is stepped to ``--t`` (default 0.1 s), and the
-matrix of its last Newton step (``H``, the solver's own Hessian product: fraction weights,
-free surface, walls, the rigid cells' curvature floor) is solved for ``-grad Phi`` at the
-end of that solve (``--rhs random``: a random right-hand side on the stress unknowns) by
-CG to a relative residual of ``--rtol`` from 0, with
+For each resolution the paper's Bingham slump is stepped to ``--t`` (default 0.1 s) and held
+right after the stress solve of the step that reaches it (``_common.bingham_slump_at``). The
+matrix of that solve's last Newton step (``H``, the solver's own Hessian product: fraction
+weights, free surface, walls, the rigid cells' curvature floor; without the 1e-10 proximal
+term) is solved for ``-grad Phi`` at the end of the solve (``--rhs random``: a random
+right-hand side on the stress unknowns) by CG to a relative residual of ``--rtol`` from 0,
+with
 
-* ``jacobi``: the solver's diagonal preconditioner;
+* ``jacobi``: the solver's diagonal preconditioner (set up again at the final stresses);
 * ``woodbury``: ``P^-1 = Ct^-1 - Ct^-1 B (M/dt + B^T Ct^-1 B)^-1 B^T Ct^-1``, where ``Ct``
   is the part of the potential's curvature that a cell inverts alone (its normal stresses'
   3x3 block, each edge's diagonal: the coupling of a cell's normal and shear stresses
-  through ``f''`` is left out) plus a pressure curvature ``k`` times the cell's own
-  deviatoric curvature (the few listed cells without curvature take the Jacobi
-  diagonal instead), and the middle (velocity) solve is done by CG to 1e-10, with its
-  diagonal (found by probing) as preconditioner (its mean count is reported). ``P`` is the
-  exact inverse of ``B (dt M^-1) B^T + Ct``.
+  through ``f''`` is left out; ``--radial`` scales the radial curvature kept) plus a
+  pressure curvature ``k`` times the cell's own deviatoric curvature (the few listed cells
+  without curvature take the Jacobi diagonal instead). ``P`` is the exact inverse of
+  ``B (dt M^-1) B^T + Ct``. The middle (velocity) solve, ``--inner``:
 
-This measures whether the preconditioner, applied exactly, keeps the CG count flat on the
-real problem; it is numpy around the solver's kernels, not a solver option (the velocity
-solve would be a multigrid V-cycle there).
-"""
+  - ``cg``: CG with the face operator's diagonal, to 1e-10 (P applied exactly);
+  - ``mg``: ``--cycles`` V-cycles of a Galerkin multigrid on the faces
+    (``_face_multigrid.py``: the face operator assembled by probing, MAC interpolation,
+    ``--nu`` damped-Jacobi sweeps each way, the rigid motions corrected exactly);
+  - ``mgcg``: CG preconditioned by that V-cycle, to ``--inner-rtol`` (the outer CG is then
+    the flexible, Polak-Ribiere, variant).
+
+``--spectrum`` instead assembles ``H`` (a column per stress unknown) and prints the
+eigenvalues of ``D^-1/2 H D^-1/2`` (D its diagonal, which is Jacobi's): the extremes, how
+many lie below 1e-3 and 1e-2, and for the smallest modes the share of their curvature that
+comes from ``B dt M^-1 B^T``.
+
+Numpy around the solver's kernels, not a solver option: it measures what a preconditioner
+would do before one is built."""
 
 import argparse
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -33,9 +48,13 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from _common import bingham_slump_at  # noqa: E402
+from _face_multigrid import Hierarchy, Sparse  # noqa: E402
+from taichi_vp.layout import PAD  # noqa: E402
 
 
-def cg(A, b, M, rtol, maxit):
+def cg(A, b, M, rtol, maxit, flexible=False):
+    """PCG from 0; ``flexible``: Polak-Ribiere beta, for a preconditioner that varies."""
+    r_prev = None
     x = np.zeros_like(b)
     r = b.copy()
     z = M(r)
@@ -49,24 +68,72 @@ def cg(A, b, M, rtol, maxit):
             return x, it, "breakdown"
         a = rz / pap
         x += a * p
+        if flexible:
+            r_prev = r.copy()
         r -= a * Ap
         if np.sqrt(float((r * r).sum())) <= rtol * nb:
             return x, it, "converged"
         z = M(r)
         rz2 = float((r * z).sum())
-        p = z + (rz2 / rz) * p
+        beta = (rz2 - float((r_prev * z).sum())) / rz if flexible else rz2 / rz
+        p = z + beta * p
         rz = rz2
     return x, maxit, "capped"
 
 
-def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient"):
+def face_matrix(A, fmask):
+    """The face operator A (a function on face arrays) as a sparse matrix on the active
+    faces, by probing: a face's row reaches faces at most one index away along each axis
+    (through the stresses of its two cells and four edges of each family), so faces three
+    apart along every axis never share a row. Returns (matrix, logical indices of the
+    faces, their component, the mask that flattens a face array onto them)."""
+    where = np.argwhere(fmask)                      # (i, j, k, c), C order = fmask order
+    nf = len(where)
+    ids = -np.ones(fmask.shape, np.int64)
+    ids[fmask] = np.arange(nf)
+    shape = np.array(fmask.shape[:3])
+    R = where[:, :3]
+    rows, cols, vals = [], [], []
+    idx = np.indices(fmask.shape[:3])
+    for c0 in range(3):
+        for col in np.ndindex(3, 3, 3):
+            e = np.zeros(fmask.shape)
+            sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
+            e[..., c0][sel] = 1.0
+            e *= fmask
+            y = A(e)[fmask]
+            d = (np.array(col)[None, :] - R) % 3
+            d = np.where(d == 2, -1, d)
+            F = R + d
+            ok = np.all((F >= 0) & (F < shape[None, :]), axis=1) & (y != 0.0)
+            src = np.full(nf, -1, np.int64)
+            src[ok] = ids[F[ok, 0], F[ok, 1], F[ok, 2], c0]
+            ok &= src >= 0
+            rows.append(np.nonzero(ok)[0])
+            cols.append(src[ok])
+            vals.append(y[ok])
+    M = Sparse(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), nf)
+    return M, R - PAD, where[:, 3], fmask
+
+
+def vcycle_rate(A, hier, its=8):
+    """The V-cycle's contraction in the energy norm, iterating on A x = 0 from random."""
+    x = np.random.default_rng(2).standard_normal(A.n)
+    e0 = float(x @ (A @ x))
+    for _ in range(its):
+        x -= hier.vcycle(A @ x)
+    return (float(x @ (A @ x)) / e0) ** (0.5 / its)
+
+
+def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg", nu=2,
+            cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False):
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
 
-    sim = bingham_slump_at(res, t)
+    sim, dt = bingham_slump_at(res, t)
     so = sim.win.solver
     g = so.grid
-    sdt = sim.last.dt / so.density
+    sdt = dt / so.density
     inv_h = 1.0 / g.h
     ws = g.w_stress.to_numpy()
     wf = g.w_face.to_numpy()
@@ -78,6 +145,7 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient"):
     out = so.cg.hp
     tmp_s = so.tv  # (3-vector faces) scratch
     vel = so.tv2
+    so.precond.setup(so)      # (its diagonal was set before the last line search)
     pinv = so.precond.diagonal.to_numpy()
     if rhs_kind == "gradient":
         rhs = -so.grad.to_numpy() * smask     # the last Newton step's right-hand side
@@ -110,7 +178,7 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient"):
     # Ct: a cell's normal block coef3 Qn + coef1 qs qs^T + eps E E^T; an edge's diagonal
     Qn = (np.array([[2, -1, -1], [-1, 2, -1], [-1, -1, 2]]) / 6.0)
     qs = sig[..., :3] @ Qn
-    c1 = coef[..., 1]
+    c1 = radial * coef[..., 1]
     c3 = coef[..., 3]
     E = np.ones(3) / np.sqrt(3.0)
     blk = (c3[..., None, None] * Qn + c1[..., None, None] * qs[..., :, None] * qs[..., None, :]
@@ -157,20 +225,110 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient"):
     bare = np.zeros(ws.shape, bool)
     bare[..., :3] = (smask[..., 0] & ~cell)[..., None]
 
+    if inner_kind in ("mg", "mgcg"):
+        t0 = time.perf_counter()
+        A_sp, coords, comp, faces = face_matrix(A, fmask)
+        hier = Hierarchy(A_sp, coords, comp, nu=nu)
+        setup_s = time.perf_counter() - t0
+        rho = vcycle_rate(A_sp, hier)
+        if diagnose:
+            x = np.random.default_rng(3).standard_normal(A_sp.n)
+            for _ in range(30):
+                x -= hier.vcycle(A_sp @ x)
+                x /= np.sqrt(x @ (A_sp @ x))
+            wfv = wf[faces]
+            en = x * (A_sp @ x)
+            for lo_, hi_ in ((0, 0.1), (0.1, 0.5), (0.5, 0.99), (0.99, 2)):
+                sel = (wfv > lo_) & (wfv <= hi_)
+                print(f"    slowest mode: faces with W_f in ({lo_}, {hi_}]: {sel.sum()} faces,"
+                      f" {en[sel].sum():.2f} of its energy", flush=True)
+            print("    by component", [round(float(en[comp == c].sum()), 2) for c in range(3)])
+            dd = A_sp.diag
+            print("    lam_max", [round(1/lv[2], 2) for lv in hier.levels if lv[2]])
+            print("    slow mode: x.Ax / x.Dx =", float(x @ (A_sp @ x)) / float(x @ (dd * x)))
+            if A_sp.n < 3000:
+                Sd = A_sp.dense() / np.sqrt(dd[:, None] * dd[None, :])
+                lam = np.linalg.eigvalsh(Sd)
+                print("    D^-1 A eigenvalues: smallest", lam[:8], "largest", lam[-3:])
+                print("    count below 1e-2, 1e-3:", (lam < 1e-2).sum(), (lam < 1e-3).sum())
+            print("    diag quantiles", np.quantile(dd, [0, .01, .1, .5, .9, 1]))
+            print("    mass share of diag quantiles", np.quantile(mass[faces] / dd, [0, .1, .5, .9, 1]))
+        if verbose:
+            print(f"    face multigrid: levels {hier.sizes}, setup {setup_s:.1f} s, "
+                  f"V-cycle contraction {rho:.3f}", flush=True)
+
+        def inner_solve(b):
+            bv = b[faces]
+            if inner_kind == "mgcg":
+                xv, its, _ = cg(lambda q: A_sp @ q, bv, hier.vcycle, inner_rtol, 500)
+                inner.append(its)
+            else:
+                xv = hier.vcycle(bv)
+                for _ in range(cycles - 1):
+                    xv += hier.vcycle(bv - A_sp @ xv)
+                inner.append(cycles)
+            v = np.zeros_like(b)
+            v[faces] = xv
+            return v
+    else:
+        rho = None
+
+        def inner_solve(b):
+            v, its, _ = cg(A, b, lambda q: inv_diag_a * q, 1e-10, 20000)
+            inner.append(its)
+            return v
+
     def woodbury(r):
         cr = Ct_inv(r)
-        v, its, _ = cg(A, BT(cr), lambda q: inv_diag_a * q, 1e-10, 20000)
-        inner.append(its)
+        v = inner_solve(BT(cr))
         if verbose:
-            print(f"    outer {len(inner)}: inner CG {its}", flush=True)
+            print(f"    outer {len(inner)}: inner {inner[-1]}", flush=True)
         return cr - Ct_inv(B(v)) + np.where(bare, pinv * r, 0.0)
 
     _, n_j, s_j = cg(H, rhs, lambda r: pinv * r, rtol, 5000)
     print(f"  {res} cells: Jacobi {n_j} ({s_j})", flush=True)
-    _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200)
-    V = so.rheology.mubar * sim.last.dt / (so.density * g.h ** 2)
-    return dict(res=res, listed=int(so.n_act), jacobi=n_j, jacobi_state=s_j, woodbury=n_w,
+    _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200, flexible=inner_kind == "mgcg")
+    V = so.rheology.mubar * dt / (so.density * g.h ** 2)
+    return dict(res=res, listed=int(so.n_act), rho=rho, jacobi=n_j, jacobi_state=s_j, woodbury=n_w,
                 woodbury_state=s_w, inner=int(np.mean(inner)) if inner else 0, V=V)
+
+
+def spectrum(res, t):
+    """The eigenvalues of the Jacobi-scaled Newton matrix at ``res`` cells (dense)."""
+    sim, dt = bingham_slump_at(res, t)
+    so = sim.win.solver
+    g = so.grid
+    sdt = dt / so.density
+    ws = g.w_stress.to_numpy()
+    wf = g.w_face.to_numpy()
+    smask = ws > 0.0
+    fmask = wf > 0.0
+    where = np.argwhere(smask)
+    n = len(where)
+    Hd = np.zeros((n, n))
+    e = np.zeros(ws.shape)
+    for c in range(n):
+        e[tuple(where[c])] = 1.0
+        so.cg.p.from_numpy(e)
+        so.hessian_product(so.cg.p, so.cg.hp, sdt, eps=0.0)
+        Hd[:, c] = so.cg.hp.to_numpy()[smask]
+        e[tuple(where[c])] = 0.0
+    d = np.diag(Hd).copy()
+    dd = 1.0 / np.sqrt(d)
+    lam, vec = np.linalg.eigh(Hd * dd[:, None] * dd[None, :])
+    # the share of B dt M^-1 B^T in the curvature of the 10 smallest modes
+    share = []
+    for m in range(10):
+        y = np.zeros(ws.shape)
+        y[smask] = vec[:, m] * dd
+        so.cg.p.from_numpy(y)
+        so._divergence(so.cg.p, so.tv)
+        bt = so.tv.to_numpy() * fmask
+        bdb = float((bt * bt * np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)).sum())
+        share.append(bdb / float(lam[m]))       # (y . H y = lam[m])
+    return dict(res=res, unknowns=n, lam_min=float(lam[0]), lam_max=float(lam[-1]),
+                below_1e3=int((lam < 1e-3).sum()), below_1e2=int((lam < 1e-2).sum()),
+                bdb_share_max=max(share))
 
 
 def main(argv=None):
@@ -182,17 +340,46 @@ def main(argv=None):
     ap.add_argument("--verbose", action="store_true", help="print each outer iteration")
     ap.add_argument("--rhs", choices=("gradient", "random"), default="gradient",
                     help="the right-hand side: -grad Phi at the solve's end, or random")
+    ap.add_argument("--inner", choices=("cg", "mg", "mgcg"), default="cg",
+                    help="the velocity solve: CG to 1e-10 (Jacobi), V-cycles of a Galerkin "
+                         "multigrid, or CG with that V-cycle to --inner-rtol")
+    ap.add_argument("--inner-rtol", type=float, default=1e-6)
+    ap.add_argument("--diagnose", action="store_true",
+                    help="multigrid: where its slowest error mode lives")
+    ap.add_argument("--spectrum", action="store_true",
+                    help="the Jacobi-scaled spectrum of H instead of the CG runs")
+    ap.add_argument("--nu", type=int, default=2, help="multigrid: Jacobi sweeps each way")
+    ap.add_argument("--cycles", type=int, default=1, help="multigrid: V-cycles per solve")
+    ap.add_argument("--radial", type=float, default=1.0,
+                    help="the share of the potential's radial curvature kept in Ct")
     args = ap.parse_args(argv)
+    if args.spectrum:
+        rows = [spectrum(r, args.t) for r in args.res]
+        print(f"\nD^-1/2 H D^-1/2 at {args.t} s (D: H's diagonal)\n")
+        print("| cells | stress unknowns | smallest | largest | ratio | below 1e-3 | below 1e-2 |"
+              " B dt M^-1 B^T share, 10 smallest |")
+        print("|---|---|---|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['res']} | {r['unknowns']} | {r['lam_min']:.2e} | {r['lam_max']:.2f} | "
+                  f"{r['lam_max'] / r['lam_min']:.3g} | {r['below_1e3']} | {r['below_1e2']} | "
+                  f"at most {r['bdb_share_max']:.1e} |")
+        return
     rows = []
     for r in args.res:
-        rows.append(measure(r, args.t, args.k, args.rtol, args.verbose, args.rhs))
+        rows.append(measure(r, args.t, args.k, args.rtol, args.verbose, args.rhs, args.inner,
+                            args.nu, args.cycles, args.radial, args.inner_rtol,
+                            args.diagnose))
         print(rows[-1], flush=True)
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
-    print("| cells | listed indices | V | Jacobi CG | Woodbury CG | its inner CG |")
-    print("|---|---|---|---|---|---|")
+    print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
+          + (f", to {args.inner_rtol:g}" if args.inner == "mgcg" else "") + "\n")
+    print("| cells | listed indices | V | Jacobi CG | Woodbury CG | inner iterations per outer |"
+          " V-cycle contraction |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
+        rho = "" if r["rho"] is None else f"{r['rho']:.2f}"
         print(f"| {r['res']} | {r['listed']} | {r['V']:.0f} | {r['jacobi']} ({r['jacobi_state']})"
-              f" | {r['woodbury']} ({r['woodbury_state']}) | {r['inner']} |")
+              f" | {r['woodbury']} ({r['woodbury_state']}) | {r['inner']} | {rho} |")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,185 @@
+"""numpy algebraic (Galerkin) multigrid on the face (velocity) system, for the probe."""
+import numpy as np
+
+
+class Sparse:
+    """A square sparse matrix in COO form with a CSR-like spmv by bincount."""
+
+    def __init__(self, rows, cols, vals, n):
+        key = rows.astype(np.int64) * n + cols
+        u, inv = np.unique(key, return_inverse=True)
+        self.vals = np.bincount(inv, weights=vals, minlength=len(u))
+        self.rows = (u // n).astype(np.int64)
+        self.cols = (u % n).astype(np.int64)
+        self.n = n
+        keep = self.vals != 0.0
+        self.rows, self.cols, self.vals = self.rows[keep], self.cols[keep], self.vals[keep]
+        self.diag = np.bincount(self.rows[self.rows == self.cols],
+                                weights=self.vals[self.rows == self.cols], minlength=n)
+
+    def __matmul__(self, x):
+        return np.bincount(self.rows, weights=self.vals * x[self.cols], minlength=self.n)
+
+    def dense(self):
+        a = np.zeros((self.n, self.n))
+        a[self.rows, self.cols] = self.vals
+        return a
+
+
+def galerkin(A, P, nc):
+    """P^T A P, P given as (parent (nf, m) int, weight (nf, m)) with weight 0 for none."""
+    par, wt = P
+    m = par.shape[1]
+    r1 = np.repeat(A.rows, m)
+    c1 = par[A.cols].ravel()
+    v1 = (A.vals[:, None] * wt[A.cols]).ravel()
+    keep = v1 != 0.0
+    r1, c1, v1 = r1[keep], c1[keep], v1[keep]
+    r2 = par[r1].ravel()
+    c2 = np.repeat(c1, m)
+    v2 = (v1[:, None] * wt[r1]).ravel()
+    keep = v2 != 0.0
+    return Sparse(r2[keep], c2[keep], v2[keep], nc)
+
+
+def lam_max(A, dinv, its=30, seed=1):
+    x = np.random.default_rng(seed).standard_normal(A.n)
+    lam = 1.0
+    for _ in range(its):
+        y = dinv * (A @ x)
+        lam = np.linalg.norm(y) / np.linalg.norm(x)
+        x = y / np.linalg.norm(y)
+    return lam
+
+
+def rigid_modes(coords, comp):
+    """The six rigid motions (three translations, three rotations) on the faces, by their
+    logical positions: along a face's own axis its plane, across the cell centre."""
+    n = len(comp)
+    x = coords.astype(float) + 0.5
+    x[np.arange(n), comp] -= 0.5
+    x -= x.mean(0)
+    Z = np.zeros((n, 6))
+    for c in range(3):
+        Z[comp == c, c] = 1.0
+    for a in range(3):          # rotation about axis a: (b, c) -> (-x_c, x_b)
+        b, c = (a + 1) % 3, (a + 2) % 3
+        Z[comp == b, 3 + a] = -x[comp == b, c]
+        Z[comp == c, 3 + a] = x[comp == c, b]
+    return Z
+
+
+class Hierarchy:
+    """levels of (A, D^-1, omega, P to the next); a dense Cholesky at the coarsest. With
+    ``rigid``, each level also corrects exactly in the span of the rigid motions (which B
+    maps to 0: only the small mass term holds them, and interpolation of a rotation is
+    not exact), before and after its coarse correction."""
+
+    def __init__(self, A, coords, comp, nu=2, coarsest=400, omega_frac=1.0, rigid=True):
+        """coords: (n, 3) logical face indices (the face's own axis: the plane index; the
+        others: the cell index), comp: (n,) the component of each face."""
+        self.levels = []
+        self.rigid = []
+        self.nu = nu
+        while True:
+            if rigid:
+                Z = rigid_modes(coords, comp)
+                AZ = np.stack([A @ Z[:, i] for i in range(6)], 1)
+                G = Z.T @ AZ
+                lam, U = np.linalg.eigh(G)
+                keep = lam > 1e-12 * lam.max()
+                Zk = Z @ U[:, keep] / np.sqrt(lam[keep])     # A-orthonormal
+                self.rigid.append(Zk)
+            else:
+                self.rigid.append(None)
+            dinv = np.where(A.diag > 0, 1.0 / np.where(A.diag > 0, A.diag, 1.0), 0.0)
+            if A.n <= coarsest:
+                self.L = np.linalg.cholesky(A.dense())
+                self.levels.append((A, dinv, 0.0, None))
+                break
+            om = omega_frac / lam_max(A, dinv)
+            P, coords, comp, nc = prolongation(coords, comp)
+            self.levels.append((A, dinv, om, P))
+            A = galerkin(A, P, nc)
+        self.sizes = [lv[0].n for lv in self.levels]
+
+    def vcycle(self, b, lvl=0):
+        A, dinv, om, P = self.levels[lvl]
+        if P is None:
+            y = np.linalg.solve(self.L, b)
+            return np.linalg.solve(self.L.T, y)
+        x = om * dinv * b
+        for _ in range(self.nu - 1):
+            x += om * dinv * (b - A @ x)
+        Z = self.rigid[lvl]
+        if Z is not None:
+            x += Z @ (Z.T @ (b - A @ x))
+        r = b - A @ x
+        par, wt = P
+        nc = self.levels[lvl + 1][0].n
+        rc = np.bincount(par.ravel(), weights=(wt * r[:, None]).ravel(), minlength=nc)
+        ec = self.vcycle(rc, lvl + 1)
+        x += (wt * ec[par]).sum(1)
+        if Z is not None:
+            x += Z @ (Z.T @ (b - A @ x))
+        for _ in range(self.nu):
+            x += om * dinv * (b - A @ x)
+        return x
+
+
+def prolongation(coords, comp, linear=True):
+    """MAC prolongation: along a face's own axis the coarse planes are the even fine planes
+    (an odd one takes half of each coarse plane beside it); across, a fine cell takes 3/4
+    of its coarse cell and 1/4 of the next one toward it (``linear``; else all of its own),
+    weights renormalised over the coarse faces that exist. The coarse faces are those with
+    an even fine child, so P has full column rank."""
+    n = len(comp)
+    ar = np.arange(n)
+    own = coords[ar, comp]
+    odd = own % 2 == 1
+    base = coords // 2
+    even_keys = np.concatenate([base[~odd], comp[~odd, None]], 1)
+    uniq = np.unique(even_keys, axis=0)
+    lo = coords.min(0) // 2 - 2
+    span = coords.max(0) // 2 + 3 - lo
+
+    def key(c, k):
+        c = c - lo
+        return ((k * span[0] + c[:, 0]) * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+    ukeys = key(uniq[:, :3], uniq[:, 3])
+    order = np.argsort(ukeys)
+    ukeys_sorted = ukeys[order]
+    # the candidate parents: 2 along the own axis x 2 x 2 across
+    pars, wts = [], []
+    for side in (0, 1):
+        for s1 in (0, 1):
+            for s2 in (0, 1):
+                c = base.copy()
+                w = np.ones(n)
+                c[ar, comp] = own // 2 + np.where(odd, side, 0)
+                w *= np.where(odd, 0.5, 1.0 if side == 0 else 0.0)
+                for ax_i, sx in ((1, s1), (2, s2)):
+                    ax = (comp + ax_i) % 3
+                    fine = coords[ar, ax]
+                    toward = np.where(fine % 2 == 0, -1, 1)
+                    if linear:
+                        c[ar, ax] = fine // 2 + sx * toward
+                        w *= 0.75 if sx == 0 else 0.25
+                    else:
+                        w *= 1.0 if sx == 0 else 0.0
+                kk = key(c, comp)
+                pos = np.clip(np.searchsorted(ukeys_sorted, kk), 0, len(uniq) - 1)
+                found = (ukeys_sorted[pos] == kk) & (w > 0.0)
+                pars.append(np.where(found, order[pos], 0))
+                wts.append(np.where(found, w, 0.0))
+    par = np.stack(pars, 1)
+    wt = np.stack(wts, 1)
+    # renormalise across (free surface, walls): each own-axis side keeps its total
+    for side in (0, 1):
+        blk = wt[:, 4 * side:4 * side + 4]
+        want = np.where(odd, 0.5, 1.0 if side == 0 else 0.0)
+        tot = blk.sum(1)
+        scale = np.where(tot > 0.0, want / np.where(tot > 0.0, tot, 1.0), 0.0)
+        wt[:, 4 * side:4 * side + 4] = blk * scale[:, None]
+    return (par, wt), uniq[:, :3], uniq[:, 3], len(uniq)
