@@ -75,12 +75,19 @@ class Hierarchy:
     maps to 0: only the small mass term holds them, and interpolation of a rotation is
     not exact), before and after its coarse correction."""
 
-    def __init__(self, A, coords, comp, nu=2, coarsest=400, omega_frac=1.0, rigid=True):
+    def __init__(self, A, coords, comp, nu=2, coarsest=400, omega_frac=1.0, rigid=True,
+                 block=None):
         """coords: (n, 3) logical face indices (the face's own axis: the plane index; the
         others: the cell index), comp: (n,) the component of each face."""
         self.levels = []
         self.rigid = []
         self.nu = nu
+        # an exact solve on a set of the finest level's faces (block: their indices), after
+        # the pre-smoothing and before the post-smoothing
+        self.block = block
+        if block is not None:
+            dense = A.dense()[np.ix_(block, block)]
+            self.block_L = np.linalg.cholesky(dense)
         while True:
             if rigid:
                 Z = rigid_modes(coords, comp)
@@ -111,6 +118,8 @@ class Hierarchy:
         x = om * dinv * b
         for _ in range(self.nu - 1):
             x += om * dinv * (b - A @ x)
+        if lvl == 0 and self.block is not None:
+            x = self._block(A, b, x)
         Z = self.rigid[lvl]
         if Z is not None:
             x += Z @ (Z.T @ (b - A @ x))
@@ -122,8 +131,17 @@ class Hierarchy:
         x += (wt * ec[par]).sum(1)
         if Z is not None:
             x += Z @ (Z.T @ (b - A @ x))
+        if lvl == 0 and self.block is not None:
+            x = self._block(A, b, x)
         for _ in range(self.nu):
             x += om * dinv * (b - A @ x)
+        return x
+
+    def _block(self, A, b, x):
+        r = (b - A @ x)[self.block]
+        y = np.linalg.solve(self.block_L, r)
+        x = x.copy()
+        x[self.block] += np.linalg.solve(self.block_L.T, y)
         return x
 
 

@@ -126,7 +126,7 @@ def vcycle_rate(A, hier, its=8):
 
 
 def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg", nu=2,
-            cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False):
+            cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False, surface_block=1.0):
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
 
@@ -228,7 +228,10 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
     if inner_kind in ("mg", "mgcg"):
         t0 = time.perf_counter()
         A_sp, coords, comp, faces = face_matrix(A, fmask)
-        hier = Hierarchy(A_sp, coords, comp, nu=nu)
+        block = None
+        if surface_block < 1.0:
+            block = np.nonzero(wf[faces] < surface_block)[0]
+        hier = Hierarchy(A_sp, coords, comp, nu=nu, block=block)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if diagnose:
@@ -348,6 +351,10 @@ def main(argv=None):
                     help="multigrid: where its slowest error mode lives")
     ap.add_argument("--spectrum", action="store_true",
                     help="the Jacobi-scaled spectrum of H instead of the CG runs")
+    ap.add_argument("--surface-block", type=float, default=1.0,
+                    help="multigrid: solve exactly, on the finest level, on the faces whose "
+                         "fluid fraction is below this (a diagnosis: is the surface what "
+                         "limits the V-cycle?)")
     ap.add_argument("--nu", type=int, default=2, help="multigrid: Jacobi sweeps each way")
     ap.add_argument("--cycles", type=int, default=1, help="multigrid: V-cycles per solve")
     ap.add_argument("--radial", type=float, default=1.0,
@@ -368,7 +375,7 @@ def main(argv=None):
     for r in args.res:
         rows.append(measure(r, args.t, args.k, args.rtol, args.verbose, args.rhs, args.inner,
                             args.nu, args.cycles, args.radial, args.inner_rtol,
-                            args.diagnose))
+                            args.diagnose, args.surface_block))
         print(rows[-1], flush=True)
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
     print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
