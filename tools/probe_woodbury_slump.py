@@ -296,8 +296,63 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
                 woodbury_state=s_w, inner=int(np.mean(inner)) if inner else 0, V=V)
 
 
-def spectrum(res, t):
-    """The eigenvalues of the Jacobi-scaled Newton matrix at ``res`` cells (dense)."""
+def _dense_cg(Hd, pinv, rtol=1e-3):
+    """CG iterations on the dense H from a random right-hand side, P^-1 a dense matrix."""
+    b = np.random.default_rng(0).standard_normal(len(Hd))
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = pinv @ r
+    p = z.copy()
+    rz = r @ z
+    nb = np.linalg.norm(b)
+    for it in range(1, 5001):
+        Ap = Hd @ p
+        a = rz / (p @ Ap)
+        x += a * p
+        r -= a * Ap
+        if np.linalg.norm(r) <= rtol * nb:
+            return it
+        z = pinv @ r
+        rz2 = r @ z
+        p = z + rz2 / rz * p
+        rz = rz2
+    return 5000
+
+
+def _patch_inverse(Hd, where, b, shift):
+    """Block Jacobi: H's inverse on each b^3 block of storage indices (shifted by shift)."""
+    _, lab = np.unique((where[:, :3] + shift) // b, axis=0, return_inverse=True)
+    lab = lab.ravel()
+    pinv = np.zeros_like(Hd)
+    for lv in range(lab.max() + 1):
+        sel = np.nonzero(lab == lv)[0]
+        pinv[np.ix_(sel, sel)] = np.linalg.inv(Hd[np.ix_(sel, sel)])
+    return pinv
+
+
+def _kappa(Hd, pinv):
+    L = np.linalg.cholesky(pinv)
+    lam = np.linalg.eigvalsh(L.T @ Hd @ L)
+    return float(lam[-1] / lam[0])
+
+
+def local_preconditioners(Hd, where):
+    """Condition numbers and CG counts (random right-hand side, to 1e-3) of Jacobi, block
+    Jacobi on 2^3 blocks of storage indices, and additive Schwarz over the 2^3 blocks at all
+    eight shifts (each unknown in eight blocks; the sum of the blocks' inverses over 8)."""
+    out = {}
+    jac = np.diag(1.0 / np.diag(Hd))
+    out["jacobi"] = (_kappa(Hd, jac), _dense_cg(Hd, jac))
+    blk = _patch_inverse(Hd, where, 2, 0)
+    out["block 2^3"] = (_kappa(Hd, blk), _dense_cg(Hd, blk))
+    sch = sum(_patch_inverse(Hd, where, 2, np.array(sh)) for sh in np.ndindex(2, 2, 2)) / 8.0
+    out["schwarz 2^3"] = (_kappa(Hd, sch), _dense_cg(Hd, sch))
+    return out
+
+
+def spectrum(res, t, local=False):
+    """The eigenvalues of the Jacobi-scaled Newton matrix at ``res`` cells (dense); with
+    ``local``, also what preconditioners local to a few cells do with it."""
     sim, dt = bingham_slump_at(res, t)
     so = sim.win.solver
     g = so.grid
@@ -329,9 +384,14 @@ def spectrum(res, t):
         bt = so.tv.to_numpy() * fmask
         bdb = float((bt * bt * np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)).sum())
         share.append(bdb / float(lam[m]))       # (y . H y = lam[m])
-    return dict(res=res, unknowns=n, lam_min=float(lam[0]), lam_max=float(lam[-1]),
-                below_1e3=int((lam < 1e-3).sum()), below_1e2=int((lam < 1e-2).sum()),
-                bdb_share_max=max(share))
+    row = dict(res=res, unknowns=n, lam_min=float(lam[0]), lam_max=float(lam[-1]),
+               below_1e3=int((lam < 1e-3).sum()), below_1e2=int((lam < 1e-2).sum()),
+               bdb_share_max=max(share))
+    if local:
+        del vec
+        row["local"] = local_preconditioners(0.5 * (Hd + Hd.T), where)
+        print(res, row["local"], flush=True)
+    return row
 
 
 def main(argv=None):
@@ -351,6 +411,8 @@ def main(argv=None):
                     help="multigrid: where its slowest error mode lives")
     ap.add_argument("--spectrum", action="store_true",
                     help="the Jacobi-scaled spectrum of H instead of the CG runs")
+    ap.add_argument("--local", action="store_true",
+                    help="with --spectrum: block Jacobi and additive Schwarz on 2^3 blocks")
     ap.add_argument("--surface-block", type=float, default=1.0,
                     help="multigrid: solve exactly, on the finest level, on the faces whose "
                          "fluid fraction is below this (a diagnosis: is the surface what "
@@ -361,7 +423,7 @@ def main(argv=None):
                     help="the share of the potential's radial curvature kept in Ct")
     args = ap.parse_args(argv)
     if args.spectrum:
-        rows = [spectrum(r, args.t) for r in args.res]
+        rows = [spectrum(r, args.t, args.local) for r in args.res]
         print(f"\nD^-1/2 H D^-1/2 at {args.t} s (D: H's diagonal)\n")
         print("| cells | stress unknowns | smallest | largest | ratio | below 1e-3 | below 1e-2 |"
               " B dt M^-1 B^T share, 10 smallest |")
@@ -370,6 +432,13 @@ def main(argv=None):
             print(f"| {r['res']} | {r['unknowns']} | {r['lam_min']:.2e} | {r['lam_max']:.2f} | "
                   f"{r['lam_max'] / r['lam_min']:.3g} | {r['below_1e3']} | {r['below_1e2']} | "
                   f"at most {r['bdb_share_max']:.1e} |")
+        if args.local:
+            print("\nCondition number and CG iterations (random right-hand side, to 1e-3)\n")
+            print("| cells | " + " | ".join(rows[0]["local"]) + " |")
+            print("|---|" + "---|" * len(rows[0]["local"]))
+            for r in rows:
+                print(f"| {r['res']} | " + " | ".join(f"{k:.3g}, {c}" for k, c in r["local"].values())
+                      + " |")
         return
     rows = []
     for r in args.res:
