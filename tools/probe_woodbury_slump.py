@@ -299,24 +299,7 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
 def _dense_cg(Hd, pinv, rtol=1e-3):
     """CG iterations on the dense H from a random right-hand side, P^-1 a dense matrix."""
     b = np.random.default_rng(0).standard_normal(len(Hd))
-    x = np.zeros_like(b)
-    r = b.copy()
-    z = pinv @ r
-    p = z.copy()
-    rz = r @ z
-    nb = np.linalg.norm(b)
-    for it in range(1, 5001):
-        Ap = Hd @ p
-        a = rz / (p @ Ap)
-        x += a * p
-        r -= a * Ap
-        if np.linalg.norm(r) <= rtol * nb:
-            return it
-        z = pinv @ r
-        rz2 = r @ z
-        p = z + rz2 / rz * p
-        rz = rz2
-    return 5000
+    return cg(lambda v: Hd @ v, b, lambda r: pinv @ r, rtol, 5000)[1]
 
 
 def _patch_inverse(Hd, where, b, shift):
