@@ -208,17 +208,10 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
     def A(v):
         return (mass * v + BT(Ct_inv(B(v)))) * fmask
 
-    # the diagonal of A by probing: faces three apart in every axis share no stress
-    diag_a = mass.copy()
-    idx = np.indices(wf.shape[:3])
-    for c in range(3):
-        for col in np.ndindex(3, 3, 3):
-            e = np.zeros(wf.shape)
-            sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
-            e[..., c][sel] = 1.0
-            e *= fmask
-            y = BT(Ct_inv(B(e)))
-            diag_a[..., c][sel] += y[..., c][sel]
+    # A assembled (its diagonal preconditions the exact velocity solve)
+    A_sp, coords, comp, faces = face_matrix(A, fmask)
+    diag_a = np.zeros(wf.shape)
+    diag_a[faces] = A_sp.diag
     inv_diag_a = np.where(fmask & (diag_a > 0.0), 1.0 / np.where(diag_a > 0.0, diag_a, 1.0), 0.0)
 
     # listed cells without curvature (no fluid cell of the grid's interior): Jacobi there
@@ -227,7 +220,6 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
 
     if inner_kind in ("mg", "mgcg"):
         t0 = time.perf_counter()
-        A_sp, coords, comp, faces = face_matrix(A, fmask)
         block = None
         if surface_block < 1.0:
             block = np.nonzero(wf[faces] < surface_block)[0]
