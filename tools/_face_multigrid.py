@@ -76,9 +76,10 @@ class Hierarchy:
     not exact), before and after its coarse correction."""
 
     def __init__(self, A, coords, comp, nu=2, coarsest=400, omega_frac=1.0, rigid=True,
-                 block=None):
+                 block=None, linear=True):
         """coords: (n, 3) logical face indices (the face's own axis: the plane index; the
-        others: the cell index), comp: (n,) the component of each face."""
+        others: the cell index), comp: (n,) the component of each face; linear: the
+        interpolation across a face's axis (see :func:`prolongation`)."""
         self.levels = []
         self.rigid = []
         self.nu = nu
@@ -105,7 +106,7 @@ class Hierarchy:
                 self.levels.append((A, dinv, 0.0, None))
                 break
             om = omega_frac / lam_max(A, dinv)
-            P, coords, comp, nc = prolongation(coords, comp)
+            P, coords, comp, nc = prolongation(coords, comp, linear)
             self.levels.append((A, dinv, om, P))
             A = galerkin(A, P, nc)
         self.sizes = [lv[0].n for lv in self.levels]

@@ -126,7 +126,8 @@ def vcycle_rate(A, hier, its=8):
 
 
 def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg", nu=2,
-            cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False, surface_block=1.0):
+            cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False, surface_block=1.0,
+            rigid=True, interp="linear"):
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
 
@@ -223,7 +224,8 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
         block = None
         if surface_block < 1.0:
             block = np.nonzero(wf[faces] < surface_block)[0]
-        hier = Hierarchy(A_sp, coords, comp, nu=nu, block=block)
+        hier = Hierarchy(A_sp, coords, comp, nu=nu, block=block, rigid=rigid,
+                         linear=interp == "linear")
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if diagnose:
@@ -388,6 +390,10 @@ def main(argv=None):
                     help="the Jacobi-scaled spectrum of H instead of the CG runs")
     ap.add_argument("--local", action="store_true",
                     help="with --spectrum: block Jacobi and additive Schwarz on 2^3 blocks")
+    ap.add_argument("--no-rigid", action="store_true",
+                    help="multigrid: without the exact correction in the rigid motions")
+    ap.add_argument("--interp", choices=("linear", "constant"), default="linear",
+                    help="multigrid: the interpolation across a face's axis")
     ap.add_argument("--surface-block", type=float, default=1.0,
                     help="multigrid: solve exactly, on the finest level, on the faces whose "
                          "fluid fraction is below this (a diagnosis: is the surface what "
@@ -419,7 +425,8 @@ def main(argv=None):
     for r in args.res:
         rows.append(measure(r, args.t, args.k, args.rtol, args.verbose, args.rhs, args.inner,
                             args.nu, args.cycles, args.radial, args.inner_rtol,
-                            args.diagnose, args.surface_block))
+                            args.diagnose, args.surface_block, not args.no_rigid,
+                            args.interp))
         print(rows[-1], flush=True)
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
     print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
