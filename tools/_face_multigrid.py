@@ -42,14 +42,86 @@ def galerkin(A, P, nc):
     return Sparse(r2[keep], c2[keep], v2[keep], nc)
 
 
-def lam_max(A, dinv, its=30, seed=1):
+def lam_max(A, smooth, its=30, seed=1):
+    """The largest eigenvalue of S A (S the smoother's operator, a function), by powers."""
     x = np.random.default_rng(seed).standard_normal(A.n)
     lam = 1.0
     for _ in range(its):
-        y = dinv * (A @ x)
+        y = smooth(A @ x)
         lam = np.linalg.norm(y) / np.linalg.norm(x)
         x = y / np.linalg.norm(y)
     return lam
+
+
+def lookup(A, rows, cols):
+    """A's entries at (rows, cols) (0 where A has none)."""
+    key = A.rows * A.n + A.cols          # sorted: Sparse keeps np.unique's order
+    q = rows.astype(np.int64) * A.n + cols
+    pos = np.clip(np.searchsorted(key, q), 0, len(key) - 1)
+    return np.where(key[pos] == q, A.vals[pos], 0.0)
+
+
+# each edge family's four faces: (component, offset) from the edge's index (layout.py's
+# strain stencils of the shear stresses)
+EDGE_FACES = (
+    ((0, (0, 0, 0)), (0, (0, -1, 0)), (1, (0, 0, 0)), (1, (-1, 0, 0))),   # z-edges (sxy)
+    ((0, (0, 0, 0)), (0, (0, 0, -1)), (2, (0, 0, 0)), (2, (-1, 0, 0))),   # y-edges (sxz)
+    ((1, (0, 0, 0)), (1, (0, 0, -1)), (2, (0, 0, 0)), (2, (0, -1, 0))),   # x-edges (syz)
+)
+
+
+class EdgePatches:
+    """Additive Schwarz over the four faces around each edge, solved exactly: the fields
+    without divergence that a grad-div term leaves to a point smoother are, locally, the
+    curls of edge functions, each on one such patch."""
+
+    def __init__(self, A, coords, comp):
+        n = A.n
+        lo = coords.min(0) - 2
+        span = coords.max(0) + 3 - lo
+
+        def key(c, k):
+            c = c - lo
+            return ((k * span[0] + c[:, 0]) * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+        fkeys = key(coords, comp)
+        order = np.argsort(fkeys)
+        fsorted = fkeys[order]
+        patches = []
+        # the edges: every index next to an active face, for each family
+        for fam, faces in enumerate(EDGE_FACES):
+            cand = []
+            for c, o in faces:
+                sel = comp == c
+                cand.append(coords[sel] - np.array(o))
+            edges = np.unique(np.concatenate(cand), axis=0)
+            ids = np.full((len(edges), 4), -1, np.int64)
+            for a, (c, o) in enumerate(faces):
+                kk = key(edges + np.array(o), np.full(len(edges), c))
+                pos = np.clip(np.searchsorted(fsorted, kk), 0, n - 1)
+                found = fsorted[pos] == kk
+                ids[:, a] = np.where(found, order[pos], -1)
+            keep = (ids >= 0).sum(1) >= 2
+            patches.append(ids[keep])
+        self.ids = np.concatenate(patches)              # (npatch, 4), -1: no face
+        valid = self.ids >= 0
+        safe = np.where(valid, self.ids, 0)
+        blocks = np.zeros((len(self.ids), 4, 4))
+        for a in range(4):
+            for b in range(4):
+                v = lookup(A, safe[:, a], safe[:, b])
+                blocks[:, a, b] = np.where(valid[:, a] & valid[:, b], v, 0.0)
+        eye = np.eye(4)[None] * (~valid)[:, :, None]      # missing faces: identity rows
+        self.inv = np.linalg.inv(blocks + eye) * (valid[:, :, None] & valid[:, None, :])
+        self.valid = valid
+        self.safe = safe
+        self.n = n
+
+    def apply(self, r):
+        rp = np.where(self.valid, r[self.safe], 0.0)
+        zp = np.einsum("pab,pb->pa", self.inv, rp)
+        return np.bincount(self.safe.ravel(), weights=(zp * self.valid).ravel(),
+                           minlength=self.n)
 
 
 def rigid_modes(coords, comp):
@@ -76,7 +148,7 @@ class Hierarchy:
     not exact), before and after its coarse correction."""
 
     def __init__(self, A, coords, comp, nu=2, coarsest=400, omega_frac=1.0, rigid=True,
-                 block=None, linear=True):
+                 block=None, linear=True, smoother="jacobi"):
         """coords: (n, 3) logical face indices (the face's own axis: the plane index; the
         others: the cell index), comp: (n,) the component of each face; linear: the
         interpolation across a face's axis (see :func:`prolongation`)."""
@@ -100,11 +172,15 @@ class Hierarchy:
                 self.rigid.append(Zk)
             else:
                 self.rigid.append(None)
-            dinv = np.where(A.diag > 0, 1.0 / np.where(A.diag > 0, A.diag, 1.0), 0.0)
+            d = np.where(A.diag > 0, 1.0 / np.where(A.diag > 0, A.diag, 1.0), 0.0)
             if A.n <= coarsest:
                 self.L = np.linalg.cholesky(A.dense())
-                self.levels.append((A, dinv, 0.0, None))
+                self.levels.append((A, lambda r, d=d: d * r, 0.0, None))
                 break
+            if smoother == "patches":
+                dinv = EdgePatches(A, coords, comp).apply
+            else:
+                dinv = (lambda r, d=d: d * r)
             om = omega_frac / lam_max(A, dinv)
             P, coords, comp, nc = prolongation(coords, comp, linear)
             self.levels.append((A, dinv, om, P))
@@ -116,9 +192,9 @@ class Hierarchy:
         if P is None:
             y = np.linalg.solve(self.L, b)
             return np.linalg.solve(self.L.T, y)
-        x = om * dinv * b
+        x = om * dinv(b)
         for _ in range(self.nu - 1):
-            x += om * dinv * (b - A @ x)
+            x += om * dinv(b - A @ x)
         if lvl == 0 and self.block is not None:
             x = self._block(A, b, x)
         Z = self.rigid[lvl]
@@ -135,7 +211,7 @@ class Hierarchy:
         if lvl == 0 and self.block is not None:
             x = self._block(A, b, x)
         for _ in range(self.nu):
-            x += om * dinv * (b - A @ x)
+            x += om * dinv(b - A @ x)
         return x
 
     def _block(self, A, b, x):

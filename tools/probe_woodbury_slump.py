@@ -127,7 +127,7 @@ def vcycle_rate(A, hier, its=8):
 
 def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg", nu=2,
             cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False, surface_block=1.0,
-            rigid=True, interp="linear"):
+            rigid=True, interp="linear", smoother="jacobi"):
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
 
@@ -225,7 +225,7 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
         if surface_block < 1.0:
             block = np.nonzero(wf[faces] < surface_block)[0]
         hier = Hierarchy(A_sp, coords, comp, nu=nu, block=block, rigid=rigid,
-                         linear=interp == "linear")
+                         linear=interp == "linear", smoother=smoother)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if diagnose:
@@ -394,6 +394,9 @@ def main(argv=None):
                     help="multigrid: without the exact correction in the rigid motions")
     ap.add_argument("--interp", choices=("linear", "constant"), default="linear",
                     help="multigrid: the interpolation across a face's axis")
+    ap.add_argument("--smoother", choices=("jacobi", "patches"), default="jacobi",
+                    help="multigrid: damped Jacobi, or additive Schwarz over each edge's "
+                         "four faces")
     ap.add_argument("--surface-block", type=float, default=1.0,
                     help="multigrid: solve exactly, on the finest level, on the faces whose "
                          "fluid fraction is below this (a diagnosis: is the surface what "
@@ -426,7 +429,7 @@ def main(argv=None):
         rows.append(measure(r, args.t, args.k, args.rtol, args.verbose, args.rhs, args.inner,
                             args.nu, args.cycles, args.radial, args.inner_rtol,
                             args.diagnose, args.surface_block, not args.no_rigid,
-                            args.interp))
+                            args.interp, args.smoother))
         print(rows[-1], flush=True)
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
     print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
