@@ -70,12 +70,19 @@ EDGE_FACES = (
 )
 
 
+# each vertex's twelve faces: (component, offset) from the vertex's index
+VERTEX_FACES = (tuple((0, (0, a, b)) for a in (-1, 0) for b in (-1, 0))
+                + tuple((1, (a, 0, b)) for a in (-1, 0) for b in (-1, 0))
+                + tuple((2, (a, b, 0)) for a in (-1, 0) for b in (-1, 0)),)
+
+
 class EdgePatches:
     """Additive Schwarz over the four faces around each edge, solved exactly: the fields
     without divergence that a grad-div term leaves to a point smoother are, locally, the
-    curls of edge functions, each on one such patch."""
+    curls of edge functions, each on one such patch. ``families``: the patches' shapes,
+    EDGE_FACES (default) or VERTEX_FACES (the twelve faces around each vertex)."""
 
-    def __init__(self, A, coords, comp):
+    def __init__(self, A, coords, comp, families=EDGE_FACES):
         n = A.n
         lo = coords.min(0) - 2
         span = coords.max(0) + 3 - lo
@@ -89,13 +96,14 @@ class EdgePatches:
         fsorted = fkeys[order]
         patches = []
         # the edges: every index next to an active face, for each family
-        for fam, faces in enumerate(EDGE_FACES):
+        m = len(families[0])
+        for faces in families:
             cand = []
             for c, o in faces:
                 sel = comp == c
                 cand.append(coords[sel] - np.array(o))
             edges = np.unique(np.concatenate(cand), axis=0)
-            ids = np.full((len(edges), 4), -1, np.int64)
+            ids = np.full((len(edges), m), -1, np.int64)
             for a, (c, o) in enumerate(faces):
                 kk = key(edges + np.array(o), np.full(len(edges), c))
                 pos = np.clip(np.searchsorted(fsorted, kk), 0, n - 1)
@@ -103,25 +111,65 @@ class EdgePatches:
                 ids[:, a] = np.where(found, order[pos], -1)
             keep = (ids >= 0).sum(1) >= 2
             patches.append(ids[keep])
-        self.ids = np.concatenate(patches)              # (npatch, 4), -1: no face
+        self.ids = np.concatenate(patches)              # (npatch, m), -1: no face
         valid = self.ids >= 0
         safe = np.where(valid, self.ids, 0)
-        blocks = np.zeros((len(self.ids), 4, 4))
-        for a in range(4):
-            for b in range(4):
+        blocks = np.zeros((len(self.ids), m, m))
+        for a in range(m):
+            for b in range(m):
                 v = lookup(A, safe[:, a], safe[:, b])
                 blocks[:, a, b] = np.where(valid[:, a] & valid[:, b], v, 0.0)
-        eye = np.eye(4)[None] * (~valid)[:, :, None]      # missing faces: identity rows
+        eye = np.eye(m)[None] * (~valid)[:, :, None]      # missing faces: identity rows
         self.inv = np.linalg.inv(blocks + eye) * (valid[:, :, None] & valid[:, None, :])
         self.valid = valid
         self.safe = safe
         self.n = n
+
+    def sweep(self, A, b, x, reverse=False):
+        """One multiplicative (Gauss-Seidel) sweep over the patches, in order or reversed:
+        each patch's faces take the exact correction of the residual left by the ones
+        before it (a probe: a Python loop)."""
+        if not hasattr(self, "_csr"):
+            order = np.argsort(A.rows, kind="stable")
+            self._csr = (np.searchsorted(A.rows[order], np.arange(A.n + 1)),
+                         A.cols[order], A.vals[order])
+        ptr, cols, vals = self._csr
+        x = x.copy()
+        seq = range(len(self.ids) - 1, -1, -1) if reverse else range(len(self.ids))
+        for p in seq:
+            f = self.safe[p][self.valid[p]]
+            r = np.empty(len(f))
+            for a, i in enumerate(f):
+                lo, hi = ptr[i], ptr[i + 1]
+                r[a] = b[i] - vals[lo:hi] @ x[cols[lo:hi]]
+            inv = self.inv[p][np.ix_(self.valid[p], self.valid[p])]
+            x[f] += inv @ r
+        return x
 
     def apply(self, r):
         rp = np.where(self.valid, r[self.safe], 0.0)
         zp = np.einsum("pab,pb->pa", self.inv, rp)
         return np.bincount(self.safe.ravel(), weights=(zp * self.valid).ravel(),
                            minlength=self.n)
+
+
+def label_regions(mask):
+    """Connected regions (6-neighbour) of a boolean cell array: labels 1.., 0 outside."""
+    lab = np.where(mask, np.arange(1, mask.size + 1).reshape(mask.shape), 0)
+    while True:
+        new = lab.copy()
+        for ax in range(3):
+            for sh in (1, -1):
+                nb = np.roll(lab, sh, ax)
+                edge = [slice(None)] * 3
+                edge[ax] = 0 if sh == 1 else -1
+                nb[tuple(edge)] = 0
+                new = np.where(mask & (nb > 0), np.maximum(new, nb), new)
+        if (new == lab).all():
+            break
+        lab = new
+    _, out = np.unique(lab, return_inverse=True)
+    return out.reshape(mask.shape)
 
 
 def rigid_modes(coords, comp):
@@ -148,23 +196,28 @@ class Hierarchy:
     not exact), before and after its coarse correction."""
 
     def __init__(self, A, coords, comp, nu=2, coarsest=400, omega_frac=1.0, rigid=True,
-                 block=None, linear=True, smoother="jacobi"):
+                 block=None, linear=True, smoother="jacobi", modes=None):
         """coords: (n, 3) logical face indices (the face's own axis: the plane index; the
         others: the cell index), comp: (n,) the component of each face; linear: the
-        interpolation across a face's axis (see :func:`prolongation`)."""
+        interpolation across a face's axis (see :func:`prolongation`); modes: more fields
+        (n, m) of the finest level to correct exactly with the rigid motions."""
         self.levels = []
         self.rigid = []
         self.nu = nu
         # an exact solve on a set of the finest level's faces (block: their indices), after
         # the pre-smoothing and before the post-smoothing
         self.block = block
+        self.patches = []              # each level's, for Gauss-Seidel sweeps (or None)
+        self.gs = smoother in ("patches-gs", "vertex-gs")
         if block is not None:
             dense = A.dense()[np.ix_(block, block)]
             self.block_L = np.linalg.cholesky(dense)
         while True:
-            if rigid:
-                Z = rigid_modes(coords, comp)
-                AZ = np.stack([A @ Z[:, i] for i in range(6)], 1)
+            if rigid or (modes is not None and not self.levels):
+                Z = rigid_modes(coords, comp) if rigid else np.zeros((A.n, 0))
+                if modes is not None and not self.levels:
+                    Z = np.concatenate([Z, modes], 1)
+                AZ = np.stack([A @ Z[:, i] for i in range(Z.shape[1])], 1)
                 G = Z.T @ AZ
                 lam, U = np.linalg.eigh(G)
                 keep = lam > 1e-12 * lam.max()
@@ -177,9 +230,12 @@ class Hierarchy:
                 self.L = np.linalg.cholesky(A.dense())
                 self.levels.append((A, lambda r, d=d: d * r, 0.0, None))
                 break
-            if smoother == "patches":
-                dinv = EdgePatches(A, coords, comp).apply
+            if smoother in ("patches", "patches-gs", "vertex-gs"):
+                fam = VERTEX_FACES if smoother == "vertex-gs" else EDGE_FACES
+                self.patches.append(EdgePatches(A, coords, comp, fam))
+                dinv = self.patches[-1].apply
             else:
+                self.patches.append(None)
                 dinv = (lambda r, d=d: d * r)
             om = omega_frac / lam_max(A, dinv)
             P, coords, comp, nc = prolongation(coords, comp, linear)
@@ -192,9 +248,14 @@ class Hierarchy:
         if P is None:
             y = np.linalg.solve(self.L, b)
             return np.linalg.solve(self.L.T, y)
-        x = om * dinv(b)
-        for _ in range(self.nu - 1):
-            x += om * dinv(b - A @ x)
+        if self.gs:
+            x = np.zeros_like(b)
+            for _ in range(self.nu):
+                x = self.patches[lvl].sweep(A, b, x)
+        else:
+            x = om * dinv(b)
+            for _ in range(self.nu - 1):
+                x += om * dinv(b - A @ x)
         if lvl == 0 and self.block is not None:
             x = self._block(A, b, x)
         Z = self.rigid[lvl]
@@ -210,8 +271,12 @@ class Hierarchy:
             x += Z @ (Z.T @ (b - A @ x))
         if lvl == 0 and self.block is not None:
             x = self._block(A, b, x)
-        for _ in range(self.nu):
-            x += om * dinv(b - A @ x)
+        if self.gs:
+            for _ in range(self.nu):
+                x = self.patches[lvl].sweep(A, b, x, reverse=True)
+        else:
+            for _ in range(self.nu):
+                x += om * dinv(b - A @ x)
         return x
 
     def _block(self, A, b, x):

@@ -116,6 +116,32 @@ def face_matrix(A, fmask):
     return M, R - PAD, where[:, 3], fmask
 
 
+def plug_rigid_modes(coef, wc, coords, comp, floor, verbose=False, min_cells=8):
+    """The six rigid motions of each connected region of stiff cells (fluid cells whose
+    Newton curvature is the floor: the rigid ones and those just yielded), on the faces of
+    its cells: the motions of a stiff plug within softer fluid, which only the soft layer
+    around it resists."""
+    from _face_multigrid import label_regions, rigid_modes
+    rigid = (wc > 0.0) & (coef[..., 3] <= 1.0001 * floor * wc)
+    lab = label_regions(rigid)
+    st = coords + PAD                                  # storage indices of the faces
+    cols = []
+    sizes = []
+    for r in range(1, lab.max() + 1):
+        cells = lab == r
+        if cells.sum() < min_cells:
+            continue
+        sizes.append(int(cells.sum()))
+        lower = st.copy()
+        lower[np.arange(len(comp)), comp] -= 1         # a face's two cells: I and I - e_c
+        on = cells[st[:, 0], st[:, 1], st[:, 2]] | cells[lower[:, 0], lower[:, 1], lower[:, 2]]
+        Z = rigid_modes(coords, comp) * on[:, None]
+        cols.append(Z)
+    if verbose:
+        print(f"    rigid regions (cells): {sizes}", flush=True)
+    return np.concatenate(cols, 1) if cols else None
+
+
 def vcycle_rate(A, hier, its=8):
     """The V-cycle's contraction in the energy norm, iterating on A x = 0 from random."""
     x = np.random.default_rng(2).standard_normal(A.n)
@@ -127,7 +153,7 @@ def vcycle_rate(A, hier, its=8):
 
 def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg", nu=2,
             cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False, surface_block=1.0,
-            rigid=True, interp="linear", smoother="jacobi"):
+            rigid=True, interp="linear", smoother="jacobi", coarsest=400, plug_modes=False):
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
 
@@ -224,8 +250,12 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
         block = None
         if surface_block < 1.0:
             block = np.nonzero(wf[faces] < surface_block)[0]
-        hier = Hierarchy(A_sp, coords, comp, nu=nu, block=block, rigid=rigid,
-                         linear=interp == "linear", smoother=smoother)
+        modes = None
+        if plug_modes:
+            modes = plug_rigid_modes(coef, g.w_cell.to_numpy(), coords, comp,
+                                     so.options.rigid_curvature / so.rheology.mubar, verbose)
+        hier = Hierarchy(A_sp, coords, comp, nu=nu, block=block, rigid=rigid, modes=modes,
+                         linear=interp == "linear", smoother=smoother, coarsest=coarsest)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if diagnose:
@@ -240,6 +270,11 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
                 print(f"    slowest mode: faces with W_f in ({lo_}, {hi_}]: {sel.sum()} faces,"
                       f" {en[sel].sum():.2f} of its energy", flush=True)
             print("    by component", [round(float(en[comp == c].sum()), 2) for c in range(3)])
+            top = np.argsort(-np.abs(en))[:8]
+            for f in top:
+                print(f"    face {comp[f]} at {tuple(int(v) for v in coords[f])}: energy "
+                      f"{en[f]:.3f}, W_f {wfv[f]:.3f}, mass / diagonal "
+                      f"{mass[faces][f] / A_sp.diag[f]:.2e}")
             dd = A_sp.diag
             print("    lam_max", [round(1/lv[2], 2) for lv in hier.levels if lv[2]])
             print("    slow mode: x.Ax / x.Dx =", float(x @ (A_sp @ x)) / float(x @ (dd * x)))
@@ -253,6 +288,10 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
         if verbose:
             print(f"    face multigrid: levels {hier.sizes}, setup {setup_s:.1f} s, "
                   f"V-cycle contraction {rho:.3f}", flush=True)
+            for lv, pt in enumerate(hier.patches):
+                if pt is not None:
+                    print(f"    level {lv}: {len(pt.ids)} patches, {int(pt.valid.sum())} "
+                          f"patch faces ({pt.valid.sum() / pt.n:.2f} per face)", flush=True)
 
         def inner_solve(b):
             bv = b[faces]
@@ -394,9 +433,18 @@ def main(argv=None):
                     help="multigrid: without the exact correction in the rigid motions")
     ap.add_argument("--interp", choices=("linear", "constant"), default="linear",
                     help="multigrid: the interpolation across a face's axis")
-    ap.add_argument("--smoother", choices=("jacobi", "patches"), default="jacobi",
+    ap.add_argument("--smoother", choices=("jacobi", "patches", "patches-gs", "vertex-gs"),
+                    default="jacobi",
                     help="multigrid: damped Jacobi, or additive Schwarz over each edge's "
-                         "four faces")
+                         "four faces, or Gauss-Seidel sweeps over them (vertex-gs: over "
+                         "each vertex's twelve faces), forward before and backward after "
+                         "the coarse correction")
+    ap.add_argument("--coarsest", type=int, default=400,
+                    help="multigrid: a dense solve on the first level with at most this "
+                         "many faces")
+    ap.add_argument("--plug-modes", action="store_true",
+                    help="multigrid: also correct exactly, on the finest level, in the rigid "
+                         "motions of each connected region of rigid cells (on its faces)")
     ap.add_argument("--surface-block", type=float, default=1.0,
                     help="multigrid: solve exactly, on the finest level, on the faces whose "
                          "fluid fraction is below this (a diagnosis: is the surface what "
@@ -429,7 +477,7 @@ def main(argv=None):
         rows.append(measure(r, args.t, args.k, args.rtol, args.verbose, args.rhs, args.inner,
                             args.nu, args.cycles, args.radial, args.inner_rtol,
                             args.diagnose, args.surface_block, not args.no_rigid,
-                            args.interp, args.smoother))
+                            args.interp, args.smoother, args.coarsest, args.plug_modes))
         print(rows[-1], flush=True)
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
     print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
