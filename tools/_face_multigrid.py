@@ -124,16 +124,14 @@ class EdgePatches:
         self.valid = valid
         self.safe = safe
         self.n = n
+        # A by rows, for the Gauss-Seidel sweeps (Sparse keeps its entries sorted by row)
+        self.csr = (np.searchsorted(A.rows, np.arange(n + 1)), A.cols, A.vals)
 
-    def sweep(self, A, b, x, reverse=False):
+    def sweep(self, b, x, reverse=False):
         """One multiplicative (Gauss-Seidel) sweep over the patches, in order or reversed:
         each patch's faces take the exact correction of the residual left by the ones
         before it (a probe: a Python loop)."""
-        if not hasattr(self, "_csr"):
-            order = np.argsort(A.rows, kind="stable")
-            self._csr = (np.searchsorted(A.rows[order], np.arange(A.n + 1)),
-                         A.cols[order], A.vals[order])
-        ptr, cols, vals = self._csr
+        ptr, cols, vals = self.csr
         x = x.copy()
         seq = range(len(self.ids) - 1, -1, -1) if reverse else range(len(self.ids))
         for p in seq:
@@ -251,7 +249,7 @@ class Hierarchy:
         if self.gs:
             x = np.zeros_like(b)
             for _ in range(self.nu):
-                x = self.patches[lvl].sweep(A, b, x)
+                x = self.patches[lvl].sweep(b, x)
         else:
             x = om * dinv(b)
             for _ in range(self.nu - 1):
@@ -273,7 +271,7 @@ class Hierarchy:
             x = self._block(A, b, x)
         if self.gs:
             for _ in range(self.nu):
-                x = self.patches[lvl].sweep(A, b, x, reverse=True)
+                x = self.patches[lvl].sweep(b, x, reverse=True)
         else:
             for _ in range(self.nu):
                 x += om * dinv(b - A @ x)
