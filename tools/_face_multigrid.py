@@ -194,7 +194,8 @@ class Hierarchy:
     not exact), before and after its coarse correction."""
 
     def __init__(self, A, coords, comp, nu=2, coarsest=400, omega_frac=1.0, rigid=True,
-                 block=None, linear=True, smoother="jacobi", modes=None):
+                 block=None, linear=True, smoother="jacobi", modes=None,
+                 surface_neumann=False):
         """coords: (n, 3) logical face indices (the face's own axis: the plane index; the
         others: the cell index), comp: (n,) the component of each face; linear: the
         interpolation across a face's axis (see :func:`prolongation`); modes: more fields
@@ -236,7 +237,7 @@ class Hierarchy:
                 self.patches.append(None)
                 dinv = (lambda r, d=d: d * r)
             om = omega_frac / lam_max(A, dinv)
-            P, coords, comp, nc = prolongation(coords, comp, linear)
+            P, coords, comp, nc = prolongation(coords, comp, linear, surface_neumann)
             self.levels.append((A, dinv, om, P))
             A = galerkin(A, P, nc)
         self.sizes = [lv[0].n for lv in self.levels]
@@ -285,7 +286,7 @@ class Hierarchy:
         return x
 
 
-def prolongation(coords, comp, linear=True):
+def prolongation(coords, comp, linear=True, surface_neumann=False):
     """MAC prolongation: along a face's own axis the coarse planes are the even fine planes
     (an odd one takes half of each coarse plane beside it); across, a fine cell takes 3/4
     of its coarse cell and 1/4 of the next one toward it (``linear``; else all of its own),
@@ -340,4 +341,16 @@ def prolongation(coords, comp, linear=True):
         tot = blk.sum(1)
         scale = np.where(tot > 0.0, want / np.where(tot > 0.0, tot, 1.0), 0.0)
         wt[:, 4 * side:4 * side + 4] = blk * scale[:, None]
+    if surface_neumann:
+        # an odd face with one coarse plane beside it: at a free surface it takes all of
+        # that plane's value (the velocity goes on smoothly); at the window's low planes
+        # (logical 0: the slump's floor and symmetry walls, where the normal velocity is 0)
+        # it keeps half
+        tot0 = wt[:, :4].sum(1)
+        tot1 = wt[:, 4:].sum(1)
+        low_wall = odd & (own // 2 <= 0)
+        only0 = odd & (tot0 > 0) & (tot1 == 0)
+        only1 = odd & (tot1 > 0) & (tot0 == 0) & ~low_wall
+        wt[only0, :4] *= 2.0
+        wt[only1, 4:] *= 2.0
     return (par, wt), uniq[:, :3], uniq[:, 3], len(uniq)

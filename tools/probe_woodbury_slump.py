@@ -153,7 +153,8 @@ def vcycle_rate(A, hier, its=8):
 
 def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg", nu=2,
             cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False, surface_block=1.0,
-            rigid=True, interp="linear", smoother="jacobi", coarsest=400, plug_modes=False):
+            rigid=True, interp="linear", smoother="jacobi", coarsest=400, plug_modes=False,
+            surface_neumann=False):
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
 
@@ -255,7 +256,8 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
             modes = plug_rigid_modes(coef, g.w_cell.to_numpy(), coords, comp,
                                      so.options.rigid_curvature / so.rheology.mubar, verbose)
         hier = Hierarchy(A_sp, coords, comp, nu=nu, block=block, rigid=rigid, modes=modes,
-                         linear=interp == "linear", smoother=smoother, coarsest=coarsest)
+                         linear=interp == "linear", smoother=smoother, coarsest=coarsest,
+                         surface_neumann=surface_neumann)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if diagnose:
@@ -442,6 +444,9 @@ def main(argv=None):
     ap.add_argument("--coarsest", type=int, default=400,
                     help="multigrid: a dense solve on the first level with at most this "
                          "many faces")
+    ap.add_argument("--surface-neumann", action="store_true",
+                    help="multigrid: an odd face with one coarse plane beside it takes all of "
+                         "its value (not half) unless that plane is the window's low wall")
     ap.add_argument("--plug-modes", action="store_true",
                     help="multigrid: also correct exactly, on the finest level, in the rigid "
                          "motions of each connected region of rigid cells (on its faces)")
@@ -477,7 +482,8 @@ def main(argv=None):
         rows.append(measure(r, args.t, args.k, args.rtol, args.verbose, args.rhs, args.inner,
                             args.nu, args.cycles, args.radial, args.inner_rtol,
                             args.diagnose, args.surface_block, not args.no_rigid,
-                            args.interp, args.smoother, args.coarsest, args.plug_modes))
+                            args.interp, args.smoother, args.coarsest, args.plug_modes,
+                            args.surface_neumann))
         print(rows[-1], flush=True)
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
     print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
