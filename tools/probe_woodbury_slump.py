@@ -154,7 +154,7 @@ def vcycle_rate(A, hier, its=8):
 def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg", nu=2,
             cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False, surface_block=1.0,
             rigid=True, interp="linear", smoother="jacobi", coarsest=400, plug_modes=False,
-            surface_neumann=False):
+            surface_neumann=False, mass_floor=0.0):
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
 
@@ -230,7 +230,9 @@ def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg"
         y[..., 3:] = edge_inv * x[..., 3:]
         return y * smask
 
-    mass = np.where(fmask, wf / sdt, 0.0)
+    # the preconditioner's face mass: the fractions', or at least mass_floor of a full face
+    # (then P approximates H there instead of being exact)
+    mass = np.where(fmask, np.maximum(wf, mass_floor) / sdt, 0.0)
     inner = []
 
     def A(v):
@@ -447,6 +449,9 @@ def main(argv=None):
     ap.add_argument("--surface-neumann", action="store_true",
                     help="multigrid: an odd face with one coarse plane beside it takes all of "
                          "its value (not half) unless that plane is the window's low wall")
+    ap.add_argument("--mass-floor", type=float, default=0.0,
+                    help="the preconditioner's face mass at least this share of a full "
+                         "face's (the faces the free surface cuts)")
     ap.add_argument("--plug-modes", action="store_true",
                     help="multigrid: also correct exactly, on the finest level, in the rigid "
                          "motions of each connected region of rigid cells (on its faces)")
@@ -483,7 +488,7 @@ def main(argv=None):
                             args.nu, args.cycles, args.radial, args.inner_rtol,
                             args.diagnose, args.surface_block, not args.no_rigid,
                             args.interp, args.smoother, args.coarsest, args.plug_modes,
-                            args.surface_neumann))
+                            args.surface_neumann, args.mass_floor))
         print(rows[-1], flush=True)
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
     print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
