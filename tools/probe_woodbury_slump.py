@@ -151,10 +151,13 @@ def vcycle_rate(A, hier, its=8):
     return (float(x @ (A @ x)) / e0) ** (0.5 / its)
 
 
-def measure(res, t, k, rtol, verbose=False, rhs_kind="gradient", inner_kind="cg", nu=2,
-            cycles=1, radial=1.0, inner_rtol=1e-6, diagnose=False, surface_block=1.0,
-            rigid=True, interp="linear", smoother="jacobi", coarsest=400, plug_modes=False,
-            surface_neumann=False, mass_floor=0.0):
+def measure(res, o):
+    """One resolution's CG counts; o: the command line's options (see main)."""
+    t, k, rtol, verbose, rhs_kind = o.t, o.k, o.rtol, o.verbose, o.rhs
+    inner_kind, nu, cycles, radial, inner_rtol = o.inner, o.nu, o.cycles, o.radial, o.inner_rtol
+    diagnose, surface_block, rigid, interp = o.diagnose, o.surface_block, not o.no_rigid, o.interp
+    smoother, coarsest, plug_modes = o.smoother, o.coarsest, o.plug_modes
+    surface_neumann, mass_floor = o.surface_neumann, o.mass_floor
     from taichi_vp import operators as ops
     from taichi_vp.layout import EDGE_CELLS
 
@@ -454,7 +457,8 @@ def main(argv=None):
                          "face's (the faces the free surface cuts)")
     ap.add_argument("--plug-modes", action="store_true",
                     help="multigrid: also correct exactly, on the finest level, in the rigid "
-                         "motions of each connected region of rigid cells (on its faces)")
+                         "motions of each connected region of stiff cells (at the curvature "
+                         "floor), on its faces")
     ap.add_argument("--surface-block", type=float, default=1.0,
                     help="multigrid: solve exactly, on the finest level, on the faces whose "
                          "fluid fraction is below this (a diagnosis: is the surface what "
@@ -484,11 +488,7 @@ def main(argv=None):
         return
     rows = []
     for r in args.res:
-        rows.append(measure(r, args.t, args.k, args.rtol, args.verbose, args.rhs, args.inner,
-                            args.nu, args.cycles, args.radial, args.inner_rtol,
-                            args.diagnose, args.surface_block, not args.no_rigid,
-                            args.interp, args.smoother, args.coarsest, args.plug_modes,
-                            args.surface_neumann, args.mass_floor))
+        rows.append(measure(r, args))
         print(rows[-1], flush=True)
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
     print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
