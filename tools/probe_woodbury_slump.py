@@ -241,6 +241,7 @@ def measure(res, o):
     def A(v):
         return (mass * v + BT(Ct_inv(B(v)))) * fmask
 
+    V_ = so.rheology.mubar * dt / (so.density * g.h ** 2)
     # A assembled (its diagonal preconditions the exact velocity solve)
     A_sp, coords, comp, faces = face_matrix(A, fmask)
     diag_a = np.zeros(wf.shape)
@@ -266,6 +267,18 @@ def measure(res, o):
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if diagnose:
+            # the largest ratio of the viscous part of A to its mass part: how much the
+            # preconditioner can amplify the velocity solve's error (P^-1 lies between
+            # P^-1 exact and rho Ct^-1 + (1 - rho) P^-1 exact, and Ct^-1 P = I + Ct^-1 B D B^T)
+            mv = mass[faces]
+            y = np.random.default_rng(4).standard_normal(A_sp.n)
+            lam = 0.0
+            for _ in range(60):
+                z = (A_sp @ y - mv * y) / mv
+                lam = float(np.linalg.norm(z) / np.linalg.norm(y))
+                y = z / np.linalg.norm(z)
+            print(f"    largest eigenvalue of M^-1 B^T Ct^-1 B (dt): {lam:.3g} (V {V_:.0f})",
+                  flush=True)
             x = np.random.default_rng(3).standard_normal(A_sp.n)
             for _ in range(30):
                 x -= hier.vcycle(A_sp @ x)
