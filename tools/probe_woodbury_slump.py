@@ -193,7 +193,6 @@ def measure(res, o):
         so.hessian_product(x_in, out, sdt, eps=0.0)
         return out.to_numpy() * smask
 
-
     def B(v):
         vel.from_numpy(v * fmask)
         ops.fill_face_ghosts(vel, g.walls_vec)
@@ -241,7 +240,7 @@ def measure(res, o):
     def A(v):
         return (mass * v + BT(Ct_inv(B(v)))) * fmask
 
-    V_ = so.rheology.mubar * dt / (so.density * g.h ** 2)
+    V = so.rheology.mubar * dt / (so.density * g.h ** 2)    # the viscous number
     # A assembled (its diagonal preconditions the exact velocity solve)
     A_sp, coords, comp, faces = face_matrix(A, fmask)
     diag_a = np.zeros(wf.shape)
@@ -277,7 +276,7 @@ def measure(res, o):
                 z = (A_sp @ y - mv * y) / mv
                 lam = float(np.linalg.norm(z) / np.linalg.norm(y))
                 y = z / np.linalg.norm(z)
-            print(f"    largest eigenvalue of M^-1 B^T Ct^-1 B (dt): {lam:.3g} (V {V_:.0f})",
+            print(f"    largest eigenvalue of M^-1 B^T Ct^-1 B (dt): {lam:.3g} (V {V:.0f})",
                   flush=True)
             x = np.random.default_rng(3).standard_normal(A_sp.n)
             for _ in range(30):
@@ -296,15 +295,7 @@ def measure(res, o):
                       f"{en[f]:.3f}, W_f {wfv[f]:.3f}, mass / diagonal "
                       f"{mass[faces][f] / A_sp.diag[f]:.2e}")
             dd = A_sp.diag
-            print("    lam_max", [round(1/lv[2], 2) for lv in hier.levels if lv[2]])
             print("    slow mode: x.Ax / x.Dx =", float(x @ (A_sp @ x)) / float(x @ (dd * x)))
-            if A_sp.n < 3000:
-                Sd = A_sp.dense() / np.sqrt(dd[:, None] * dd[None, :])
-                lam = np.linalg.eigvalsh(Sd)
-                print("    D^-1 A eigenvalues: smallest", lam[:8], "largest", lam[-3:])
-                print("    count below 1e-2, 1e-3:", (lam < 1e-2).sum(), (lam < 1e-3).sum())
-            print("    diag quantiles", np.quantile(dd, [0, .01, .1, .5, .9, 1]))
-            print("    mass share of diag quantiles", np.quantile(mass[faces] / dd, [0, .1, .5, .9, 1]))
         if verbose:
             print(f"    face multigrid: levels {hier.sizes}, setup {setup_s:.1f} s, "
                   f"V-cycle contraction {rho:.3f}", flush=True)
@@ -344,7 +335,6 @@ def measure(res, o):
     _, n_j, s_j = cg(H, rhs, lambda r: pinv * r, rtol, 5000)
     print(f"  {res} cells: Jacobi {n_j} ({s_j})", flush=True)
     _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200, flexible=inner_kind == "mgcg")
-    V = so.rheology.mubar * dt / (so.density * g.h ** 2)
     return dict(res=res, listed=int(so.n_act), rho=rho, jacobi=n_j, jacobi_state=s_j, woodbury=n_w,
                 woodbury_state=s_w, inner=int(np.mean(inner)) if inner else 0, V=V)
 
