@@ -17,27 +17,45 @@ class _Captured(Exception):
     """Raised by the wrapped solve of the step that reaches the probe's time."""
 
 
-def bingham_slump_at(res: int, t: float):
-    """The paper's Bingham slump at ``res`` cells stepped to time t (CPU, f64), held in the
+def bingham_slump_at(res: int, t: float, before_newton=None):
+    """The paper's Bingham slump held at t: :func:`scene_at` of the slump."""
+    return scene_at("slump", res, t, before_newton)
+
+
+def scene_at(scene: str, res: int, t: float, before_newton=None):
+    """A paper scene at ``res`` cells (``slump``: the Bingham slump; ``sphere``: the
+    Newtonian falling sphere) stepped to time t (CPU, f64), held in the
     middle of the step that reaches t: right after its stress solve, before the particles
     move and the surface, the fractions and the weights are rebuilt for the next step. So
     the stress solver holds the Newton matrix of that solve's last step as it had it (its
     weights, stresses and coefficients; a preconditioner's setup is from the direction
     before the last line search, so call ``precond.setup`` before using it).
 
+    ``before_newton(solver)``, if given, is called before each Newton direction of that
+    step's solve (the solver's coefficients and stresses then those of the Newton step).
+
     Returns (sim, dt): the Simulation (its time still that of the step's start) and the
     step's dt (s)."""
     import taichi_vp as vp
-    from taichi_vp.scenes import slump_test
+    from taichi_vp.scenes import falling_sphere, slump_test
 
+    module, fluid = {"slump": (slump_test, "bingham"),
+                     "sphere": (falling_sphere, "newtonian")}[scene]
     vp.init("cpu", "f64")
-    sim = vp.Simulation(slump_test.build("bingham", res, t, t))
+    sim = vp.Simulation(module.build(fluid, res, t, t))
     while True:
         solver = sim.win.solver        # (a step may move the window: a new solver)
 
-        def solve(dt, _solve=solver.solve, **kw):
+        def direction(*a, _direction=solver._newton_direction, _solver=solver):
+            before_newton(_solver)
+            return _direction(*a)
+
+        def solve(dt, _solve=solver.solve, _solver=solver, **kw):
+            last = abs(t - (sim.t + dt)) <= 1e-12 * max(1.0, t)
+            if last and before_newton is not None:
+                _solver._newton_direction = direction
             info = _solve(dt, **kw)
-            if abs(t - (sim.t + dt)) <= 1e-12 * max(1.0, t):
+            if last:
                 raise _Captured(dt)
             return info
 
@@ -48,3 +66,4 @@ def bingham_slump_at(res: int, t: float):
             return sim, c.args[0]
         finally:
             del solver.solve
+            solver.__dict__.pop("_newton_direction", None)

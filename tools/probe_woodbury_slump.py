@@ -3,6 +3,8 @@
     python tools/probe_woodbury_slump.py --res 26 36 50 --rtol 1e-2
     python tools/probe_woodbury_slump.py --res 26 36 50 --rtol 1e-3 --rhs random
     python tools/probe_woodbury_slump.py --res 26 36 50 --rtol 1e-3 --rhs random --inner mgcg
+    python tools/probe_woodbury_slump.py --res 26 36 50 --rtol 1e-3 --rhs random --outer gmres \
+        --weighted --inner mg --smoother patches-gs --surface-neumann
     python tools/probe_woodbury_slump.py --res 26 36 50 --spectrum
 
 For each resolution the paper's Bingham slump is stepped to ``--t`` (default 0.1 s) and held
@@ -25,9 +27,27 @@ with
   - ``cg``: CG with the face operator's diagonal, to 1e-10 (P applied exactly);
   - ``mg``: ``--cycles`` V-cycles of a Galerkin multigrid on the faces
     (``_face_multigrid.py``: the face operator assembled by probing, MAC interpolation,
-    ``--nu`` damped-Jacobi sweeps each way, the rigid motions corrected exactly);
+    ``--nu`` sweeps each way of the ``--smoother``, the rigid motions corrected exactly);
   - ``mgcg``: CG preconditioned by that V-cycle, to ``--inner-rtol`` (the outer CG is then
     the flexible, Polak-Ribiere, variant).
+
+``--outer`` chooses the Krylov method around these pieces:
+
+* ``cg``: CG on H with the Woodbury preconditioner above. P^-1 r is the difference of two
+  terms each up to ``max eig(Ct^-1 B dt M^-1 B^T)`` times larger than itself, so the velocity
+  solve's error comes out amplified by that much;
+* ``gmres``: flexible GMRES on the saddle system H is the Schur complement of,
+  ``K = [[C, B], [B^T, -M/dt]]`` on (stresses, velocities), preconditioned by the same block
+  factorization with the velocity kept (``P = [[Ct, B], [B^T, -M/dt]]`` applied with the
+  velocity solve), ``--weighted``: its residual measured with the inverse diagonals of H and
+  of the face operator. The velocity solve's error now enters as the error of one block,
+  not amplified;
+* ``minres``: MINRES on K with the block-diagonal ``diag(Ct^-1, A^-1)`` (``--exact-c11``:
+  the stress block solved exactly, C plus the pressure curvature);
+* ``minres3``: MINRES on K with deviatoric stresses, velocities and pressures in three
+  blocks, the pressure's by Cahouet and Chabard's sum ``gamma / c3 + L^-1`` (``--gamma``).
+
+Each stops on the stress residual, ``|r - H s| <= rtol |r|``, as the CG does.
 
 ``--spectrum`` instead assembles ``H`` (a column per stress unknown) and prints the
 eigenvalues of ``D^-1/2 H D^-1/2`` (D its diagonal, which is Jacobi's): the extremes, how
@@ -47,7 +67,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from _common import bingham_slump_at  # noqa: E402
+from _common import bingham_slump_at, scene_at  # noqa: E402
 from _face_multigrid import Hierarchy, Sparse  # noqa: E402
 from taichi_vp.layout import PAD  # noqa: E402
 
@@ -78,6 +98,120 @@ def cg(A, b, M, rtol, maxit, flexible=False):
         beta = (rz2 - float((r_prev * z).sum())) / rz if flexible else rz2 / rz
         p = z + beta * p
         rz = rz2
+    return x, maxit, "capped"
+
+
+def ct_inverse(coef, sig, smask, radial, k, deviatoric=False):
+    """The inverse of Ct, the part of the potential's curvature that a cell inverts alone:
+    a cell's normal block ``coef3 Qn + radial coef1 qs qs^T + k coef3 E E^T``, an edge's
+    diagonal. ``deviatoric``: the normal block's pseudo-inverse without the pressure term.
+    Returns (the inverse as a function on stress arrays, the cells inverted, coef3)."""
+    from taichi_vp.layout import EDGE_CELLS
+    Qn = (np.array([[2, -1, -1], [-1, 2, -1], [-1, -1, 2]]) / 6.0)
+    qs = sig[..., :3] @ Qn
+    c1 = radial * coef[..., 1]
+    c3 = coef[..., 3]
+    E = np.ones(3) / np.sqrt(3.0)
+    blk = (c3[..., None, None] * Qn + c1[..., None, None] * qs[..., :, None] * qs[..., None, :]
+           + (np.ones_like(c3) if deviatoric else k * c3)[..., None, None] * np.outer(E, E))
+    cell = smask[..., 0] & (c3 > 0.0)   # (a listed cell without curvature: none inverted)
+    blk_inv = np.zeros_like(blk)
+    blk_inv[cell] = np.linalg.inv(blk[cell])
+    if deviatoric:
+        # the deviatoric block alone: its pseudo-inverse (E is an eigenvector of blk, value 1)
+        blk_inv[cell] -= np.outer(E, E)
+    edge_inv = np.zeros(smask.shape[:3] + (3,))
+    for s in range(3, 6):
+        d = np.zeros(smask.shape[:3])
+        for off in EDGE_CELLS[s]:
+            sh = tuple(-v for v in off)
+            d += 0.25 * np.roll(c3, sh, (0, 1, 2)) \
+                + np.roll(c1, sh, (0, 1, 2)) * sig[..., s] ** 2 / 16.0
+        ok = smask[..., s] & (d > 0.0)
+        edge_inv[..., s - 3][ok] = 1.0 / d[ok]
+
+    def apply(x):
+        y = np.zeros_like(x)
+        y[..., :3] = np.einsum("...ij,...j->...i", blk_inv, x[..., :3])
+        y[..., 3:] = edge_inv * x[..., 3:]
+        return y * smask
+
+    return apply, cell, c3
+
+
+def minres(K, b, Minv, maxit, done):
+    """Preconditioned MINRES from 0 (Paige and Saunders' recurrences, in the form of Elman,
+    Silvester and Wathen): K symmetric, Minv symmetric positive definite. ``done(x)`` is
+    asked after each iteration whether the iterate is good enough (the caller's own test);
+    returns (x, iterations, state)."""
+    x = np.zeros_like(b)
+    v_old = np.zeros_like(b)
+    v = b.copy()
+    z = Minv(v)
+    gamma = np.sqrt(float(v @ z))
+    gamma_old = 1.0
+    eta = gamma
+    s_old = s = 0.0
+    c_old = c = 1.0
+    w_old = np.zeros_like(b)
+    w = np.zeros_like(b)
+    for it in range(1, maxit + 1):
+        z = z / gamma
+        Kz = K(z)
+        delta = float(Kz @ z)
+        v_new = Kz - (delta / gamma) * v - (gamma / gamma_old) * v_old
+        z_new = Minv(v_new)
+        gamma_new = np.sqrt(max(float(z_new @ v_new), 0.0))
+        a0 = c * delta - c_old * s * gamma
+        a1 = np.sqrt(a0 * a0 + gamma_new * gamma_new)
+        a2 = s * delta + c_old * c * gamma
+        a3 = s_old * gamma
+        c_new, s_new = a0 / a1, gamma_new / a1
+        w_new = (z - a3 * w_old - a2 * w) / a1
+        x = x + c_new * eta * w_new
+        eta = -s_new * eta
+        if done(x):
+            return x, it, "converged"
+        if gamma_new == 0.0:
+            return x, it, "breakdown"
+        v_old, v, z = v, v_new, z_new
+        gamma_old, gamma = gamma, gamma_new
+        c_old, c, s_old, s = c, c_new, s, s_new
+        w_old, w = w, w_new
+    return x, maxit, "capped"
+
+
+def fgmres(K, b, Pinv, maxit, done, weight=None):
+    """Flexible GMRES from 0, without restarts (right preconditioning, the preconditioned
+    directions kept, so the iterate is at hand after each step for ``done(x)``). It
+    minimizes the residual in the norm ``sqrt(r . weight r)`` (weight: a positive vector;
+    None for the Euclidean)."""
+    wt = np.ones_like(b) if weight is None else weight
+    nb = float(np.sqrt(b @ (wt * b)))
+    V = [b / nb]
+    Z = []
+    Hh = np.zeros((maxit + 1, maxit))
+    for j in range(maxit):
+        Z.append(Pinv(V[j]))
+        w = K(Z[j])
+        for i in range(j + 1):                       # modified Gram-Schmidt, twice
+            h = float(w @ (wt * V[i]))
+            Hh[i, j] += h
+            w = w - h * V[i]
+        for i in range(j + 1):
+            h = float(w @ (wt * V[i]))
+            Hh[i, j] += h
+            w = w - h * V[i]
+        Hh[j + 1, j] = float(np.sqrt(w @ (wt * w)))
+        e1 = np.zeros(j + 2)
+        e1[0] = nb
+        yk = np.linalg.lstsq(Hh[:j + 2, :j + 1], e1, rcond=None)[0]
+        x = np.array(Z).T @ yk
+        if done(x):
+            return x, j + 1, "converged"
+        if Hh[j + 1, j] == 0.0:
+            return x, j + 1, "breakdown"
+        V.append(w / Hh[j + 1, j])
     return x, maxit, "capped"
 
 
@@ -159,9 +293,13 @@ def measure(res, o):
     smoother, coarsest, plug_modes = o.smoother, o.coarsest, o.plug_modes
     surface_neumann, mass_floor = o.surface_neumann, o.mass_floor
     from taichi_vp import operators as ops
-    from taichi_vp.layout import EDGE_CELLS
 
-    sim, dt = bingham_slump_at(res, t)
+    newton = []
+
+    def snapshot(solver):               # the coefficients of each Newton matrix of the step
+        newton.append((solver.coef.to_numpy(), solver.sigma.to_numpy()))
+
+    sim, dt = scene_at(o.scene, res, t, snapshot if o.stale is not None else None)
     so = sim.win.solver
     g = so.grid
     sdt = dt / so.density
@@ -205,32 +343,9 @@ def measure(res, o):
         so._divergence(stress_nd, tmp_s)
         return tmp_s.to_numpy() * fmask
 
-    # Ct: a cell's normal block coef3 Qn + coef1 qs qs^T + eps E E^T; an edge's diagonal
-    Qn = (np.array([[2, -1, -1], [-1, 2, -1], [-1, -1, 2]]) / 6.0)
-    qs = sig[..., :3] @ Qn
-    c1 = radial * coef[..., 1]
-    c3 = coef[..., 3]
+    three_field = o.outer == "minres3"
     E = np.ones(3) / np.sqrt(3.0)
-    blk = (c3[..., None, None] * Qn + c1[..., None, None] * qs[..., :, None] * qs[..., None, :]
-           + (k * c3)[..., None, None] * np.outer(E, E))
-    cell = smask[..., 0] & (c3 > 0.0)   # (a listed cell without curvature: none inverted)
-    blk_inv = np.zeros_like(blk)
-    blk_inv[cell] = np.linalg.inv(blk[cell])
-    edge_inv = np.zeros(ws.shape[:3] + (3,))
-    for s in range(3, 6):
-        d = np.zeros(ws.shape[:3])
-        for o in EDGE_CELLS[s]:
-            sh = tuple(-v for v in o)
-            d += 0.25 * np.roll(c3, sh, (0, 1, 2)) \
-                + np.roll(c1, sh, (0, 1, 2)) * sig[..., s] ** 2 / 16.0
-        ok = smask[..., s] & (d > 0.0)
-        edge_inv[..., s - 3][ok] = 1.0 / d[ok]
-
-    def Ct_inv(x):
-        y = np.zeros_like(x)
-        y[..., :3] = np.einsum("...ij,...j->...i", blk_inv, x[..., :3])
-        y[..., 3:] = edge_inv * x[..., 3:]
-        return y * smask
+    Ct_inv, cell, c3 = ct_inverse(coef, sig, smask, radial, k, three_field)
 
     # the preconditioner's face mass: the fractions', or at least mass_floor of a full face
     # (then P approximates H there instead of being exact)
@@ -260,7 +375,15 @@ def measure(res, o):
         if plug_modes:
             modes = plug_rigid_modes(coef, g.w_cell.to_numpy(), coords, comp,
                                      so.options.rigid_curvature / so.rheology.mubar, verbose)
-        hier = Hierarchy(A_sp, coords, comp, nu=nu, block=block, rigid=rigid, modes=modes,
+        A_mg = A_sp
+        if o.stale is not None:
+            # the hierarchy of an earlier Newton matrix of the step, for the final one
+            c_old, s_old = newton[o.stale]
+            Ct_old = ct_inverse(c_old, s_old, smask, radial, k, three_field)[0]
+            A_mg = face_matrix(lambda v: (mass * v + BT(Ct_old(B(v)))) * fmask, fmask)[0]
+            if verbose:
+                print(f"    hierarchy from Newton matrix {o.stale} of {len(newton)}")
+        hier = Hierarchy(A_mg, coords, comp, nu=nu, block=block, rigid=rigid, modes=modes,
                          linear=interp == "linear", smoother=smoother, coarsest=coarsest,
                          surface_neumann=surface_neumann)
         setup_s = time.perf_counter() - t0
@@ -334,9 +457,126 @@ def measure(res, o):
 
     _, n_j, s_j = cg(H, rhs, lambda r: pinv * r, rtol, 5000)
     print(f"  {res} cells: Jacobi {n_j} ({s_j})", flush=True)
-    _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200, flexible=inner_kind == "mgcg")
+    if o.outer in ("minres", "minres3", "gmres"):
+        pressure = None
+        if three_field:
+            pressure = _pressure_schur(H, E, cell, c3, o.gamma, inner)
+        n_w, s_w = _augmented_minres(H, B, BT, Ct_inv, mass, sdt, wf, smask, fmask, faces,
+                                     bare, pinv, inner_solve, rhs, rtol, inner, verbose,
+                                     pressure, o.exact_c11, k, c3, o.outer == "gmres",
+                                     inv_diag_a if o.weighted else None)
+    else:
+        _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200, flexible=inner_kind == "mgcg")
     return dict(res=res, listed=int(so.n_act), rho=rho, jacobi=n_j, jacobi_state=s_j, woodbury=n_w,
                 woodbury_state=s_w, inner=int(np.mean(inner)) if inner else 0, V=V)
+
+
+def _pressure_schur(H, E, cell, c3, gamma, inner):
+    """The pressure block of the three-field preconditioner (Cahouet and Chabard's): on a
+    cell's mean normal stress ``p`` (its component along E), ``S^-1 p = gamma p / c3 +
+    L^-1 p``, where L = B_p dt M^-1 B_p^T is the Newton matrix on pressures alone (the
+    potential has no curvature there), solved by CG with its diagonal to 1e-10. The first
+    term is the viscous limit of the Schur complement, the second the inertial one."""
+    shape = cell.shape
+
+    def L(pv):
+        s = np.zeros(shape + (6,))
+        s[..., :3] = (pv * cell)[..., None] * E
+        return (H(s)[..., :3] @ E) * cell
+
+    diag = np.zeros(shape)
+    idx = np.indices(shape)
+    for col in np.ndindex(3, 3, 3):
+        e = ((idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])) & cell
+        diag += L(e.astype(float)) * e
+    inv_d = np.where(cell & (diag > 0.0), 1.0 / np.where(diag > 0.0, diag, 1.0), 0.0)
+    visc = np.where(cell, gamma / np.where(cell, c3, 1.0), 0.0)
+
+    def apply(pv):
+        x, its, _ = cg(L, pv * cell, lambda q: inv_d * q, 1e-10, 20000)
+        inner.append(its)
+        return visc * pv + x
+
+    return apply
+
+
+def _augmented_minres(H, B, BT, Ct_inv, mass, sdt, wf, smask, fmask, faces, bare, pinv,
+                      inner_solve, rhs, rtol, inner, verbose, pressure=None,
+                      exact_c11=False, k_pen=0.0, c3_pen=None, gmres=False,
+                      gmres_weight=None):
+    """MINRES on the saddle system the Newton step is the Schur complement of,
+    ``[[C, B], [B^T, -M/dt]] [s; u] = [r; 0]`` (u = dt M^-1 B^T s, so H s = r), with the
+    block-diagonal preconditioner ``diag(Ct^-1, A^-1)``, A = M/dt + B^T Ct^-1 B applied by
+    the velocity solve. Nothing is subtracted in the preconditioner, so the velocity solve's
+    error is not amplified. Stops on the stress residual ``|r - H s| <= rtol |r|``."""
+    ns = int(smask.sum())
+    E3 = np.ones(3) / np.sqrt(3.0)
+    d_face = np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)
+
+    def split(y):
+        s = np.zeros(smask.shape)
+        s[smask] = y[:ns]
+        u = np.zeros(fmask.shape)
+        u[faces] = y[ns:]
+        return s, u
+
+    def K(y):
+        s, u = split(y)
+        c_s = H(s) - B(d_face * BT(s))                 # C s = H s - B D B^T s
+        top = c_s + B(u)
+        bot = BT(s) - mass * u
+        return np.concatenate([top[smask], bot[faces]])
+
+    pen = np.where(smask[..., 0], k_pen * c3_pen, 0.0) if exact_c11 else None
+
+    def c11(s):                                        # C + k c3 E E^T, off the bare cells
+        s = np.where(bare, 0.0, s)
+        y = H(s) - B(d_face * BT(s))
+        y[..., :3] += (pen * (s[..., :3] @ E3))[..., None] * E3
+        return np.where(bare, 0.0, y)
+
+    def ldu(y):
+        """The block factorization (the Woodbury form, with the velocity kept):
+        P = [[Ct, B], [B^T, -M/dt]] with A^-1 applied by the velocity solve."""
+        s, u = split(y)
+        ys = Ct_inv(s)
+        zu = inner_solve(BT(ys) - u)
+        zs = Ct_inv(s - B(zu)) + np.where(bare, pinv * s, 0.0)
+        return np.concatenate([zs[smask], zu[faces]])
+
+    def Minv(y):
+        s, u = split(y)
+        if exact_c11:
+            z, its, _ = cg(c11, np.where(bare, 0.0, s), Ct_inv, 1e-8, 2000)
+            top = z + np.where(bare, pinv * s, 0.0)
+        else:
+            top = Ct_inv(s) + np.where(bare, pinv * s, 0.0)
+        if pressure is not None:                       # the three-field preconditioner
+            top[..., :3] += pressure(s[..., :3] @ E3)[..., None] * E3
+        bot = inner_solve(u)
+        return np.concatenate([top[smask], bot[faces]])
+
+    nb = float(np.linalg.norm(rhs[smask]))
+    its = []
+
+    def done(y):
+        s, _ = split(y)
+        res = float(np.linalg.norm((rhs - H(s))[smask])) / nb
+        its.append(res)
+        if verbose:
+            print(f"    outer {len(its)}: stress residual {res:.2e}, inner {inner[-1]}",
+                  flush=True)
+        return res <= rtol
+
+    b = np.concatenate([rhs[smask], np.zeros(int(fmask.sum()))])
+    if gmres:
+        weight = None
+        if gmres_weight is not None:     # the diagonals of H and of A, inverted
+            weight = np.concatenate([pinv[smask], gmres_weight[faces]])
+        _, n, state = fgmres(K, b, ldu, 200, done, weight)
+    else:
+        _, n, state = minres(K, b, Minv, 400, done)
+    return n, state
 
 
 def _dense_cg(Hd, pinv, rtol=1e-3):
@@ -423,6 +663,8 @@ def spectrum(res, t, local=False):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--res", type=int, nargs="+", default=[26, 36, 50])
+    ap.add_argument("--scene", choices=("slump", "sphere"), default="slump",
+                    help="the Bingham slump, or the Newtonian falling sphere (with --t 0.3)")
     ap.add_argument("--t", type=float, default=0.1)
     ap.add_argument("--k", type=float, default=0.1)
     ap.add_argument("--rtol", type=float, default=1e-2)
@@ -468,6 +710,22 @@ def main(argv=None):
                          "limits the V-cycle?)")
     ap.add_argument("--nu", type=int, default=2, help="multigrid: Jacobi sweeps each way")
     ap.add_argument("--cycles", type=int, default=1, help="multigrid: V-cycles per solve")
+    ap.add_argument("--outer", choices=("cg", "minres", "minres3", "gmres"), default="cg",
+                    help="the outer solve: CG on H with the Woodbury preconditioner, or "
+                         "MINRES on the saddle system with the block-diagonal one (minres3: "
+                         "deviatoric stresses, velocities and pressures in three blocks)")
+    ap.add_argument("--exact-c11", action="store_true",
+                    help="minres: the stress block of the preconditioner solved exactly "
+                         "(C plus the pressure curvature, by CG with Ct), not Ct alone")
+    ap.add_argument("--weighted", action="store_true",
+                    help="gmres: minimize the residual weighted by the inverse diagonals of "
+                         "H (stress rows) and of the face operator (velocity rows)")
+    ap.add_argument("--stale", type=int, default=None,
+                    help="multigrid: the hierarchy built from this Newton matrix of the step "
+                         "(0 its first, -1 the one before the stresses' last update), not "
+                         "the final one; Ct itself stays current")
+    ap.add_argument("--gamma", type=float, default=1.0,
+                    help="minres3: the weight of the viscous term of the pressure block")
     ap.add_argument("--radial", type=float, default=1.0,
                     help="the share of the potential's radial curvature kept in Ct")
     args = ap.parse_args(argv)
@@ -496,12 +754,14 @@ def main(argv=None):
     print(f"\nk = {args.k}, relative residual {args.rtol:g}, slump at {args.t} s\n")
     print(f"inner solve: {args.inner}" + (f", V-cycle nu = {args.nu}" if args.inner != "cg" else "")
           + (f", to {args.inner_rtol:g}" if args.inner == "mgcg" else "") + "\n")
-    print("| cells | listed indices | V | Jacobi CG | Woodbury CG | inner iterations per outer |"
+    outer = {"cg": "Woodbury CG", "gmres": "saddle GMRES", "minres": "saddle MINRES",
+             "minres3": "three-field MINRES"}[args.outer]
+    print(f"| cells | listed indices | V | Jacobi CG | {outer} | inner iterations per outer |"
           " V-cycle contraction |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         rho = "" if r["rho"] is None else f"{r['rho']:.2f}"
-        print(f"| {r['res']} | {r['listed']} | {r['V']:.0f} | {r['jacobi']} ({r['jacobi_state']})"
+        print(f"| {r['res']} | {r['listed']} | {r['V']:.2g} | {r['jacobi']} ({r['jacobi_state']})"
               f" | {r['woodbury']} ({r['woodbury_state']}) | {r['inner']} | {rho} |")
 
 
