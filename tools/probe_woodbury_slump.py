@@ -219,7 +219,8 @@ def face_matrix(A, fmask):
     """The face operator A (a function on face arrays) as a sparse matrix on the active
     faces, by probing: a face's row reaches faces at most one index away along each axis
     (through the stresses of its two cells and four edges of each family), so faces three
-    apart along every axis never share a row. Returns (matrix, logical indices of the
+    apart along every axis never share a row. (The same holds for H on the stress
+    unknowns: ``fmask`` may have any number of components.) Returns (matrix, logical indices of the
     faces, their component, the mask that flattens a face array onto them)."""
     where = np.argwhere(fmask)                      # (i, j, k, c), C order = fmask order
     nf = len(where)
@@ -229,7 +230,7 @@ def face_matrix(A, fmask):
     R = where[:, :3]
     rows, cols, vals = [], [], []
     idx = np.indices(fmask.shape[:3])
-    for c0 in range(3):
+    for c0 in range(fmask.shape[-1]):
         for col in np.ndindex(3, 3, 3):
             e = np.zeros(fmask.shape)
             sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
@@ -274,6 +275,26 @@ def plug_rigid_modes(coef, wc, coords, comp, floor, verbose=False, min_cells=8):
     if verbose:
         print(f"    rigid regions (cells): {sizes}", flush=True)
     return np.concatenate(cols, 1) if cols else None
+
+
+def vcycle_work(hier):
+    """Multiply-adds of one V-cycle (Gauss-Seidel patches), level by level: each patch's
+    rows and its small inverse, the residuals, the rigid corrections, the transfers, the
+    dense solve at the coarsest."""
+    total = 0
+    for lvl, (A, _, _, P) in enumerate(hier.levels):
+        if P is None:
+            total += 2 * A.n * A.n
+            break
+        ptr = np.searchsorted(A.rows, np.arange(A.n + 1))
+        nnz_row = np.diff(ptr)
+        pt = hier.patches[lvl]
+        sweep = int((nnz_row[pt.safe] * pt.valid).sum()) + int((pt.valid.sum(1) ** 2).sum())
+        total += 2 * hier.nu * sweep
+        Z = hier.rigid[lvl]
+        zq = 0 if Z is None else 2 * (len(A.vals) + 2 * Z.size)
+        total += len(A.vals) + zq + 2 * P[1].size      # residual, rigid, the transfers
+    return total
 
 
 def vcycle_rate(A, hier, its=8):
@@ -388,6 +409,15 @@ def measure(res, o):
                          surface_neumann=surface_neumann)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
+        if o.work:
+            H_sp = face_matrix(H, smask)[0]
+            y = np.random.default_rng(5).standard_normal(ws.shape) * smask
+            assert np.allclose(H_sp @ y[smask], H(y)[smask]), "H reaches further"
+            work = vcycle_work(hier)
+            print(f"    work: H {len(H_sp.vals)} nonzeros ({len(H_sp.vals) / H_sp.n:.1f} a row), "
+                  f"face operator {len(A_sp.vals)} ({len(A_sp.vals) / A_sp.n:.1f} a row); "
+                  f"a V-cycle {work} multiply-adds = {work / len(H_sp.vals):.1f} products "
+                  f"with H, {work / len(A_sp.vals):.1f} with the face operator", flush=True)
         if diagnose:
             # the largest ratio of the viscous part of A to its mass part: how much the
             # preconditioner can amplify the velocity solve's error (P^-1 lies between
@@ -464,7 +494,7 @@ def measure(res, o):
         n_w, s_w = _augmented_minres(H, B, BT, Ct_inv, mass, sdt, wf, smask, fmask, faces,
                                      bare, pinv, inner_solve, rhs, rtol, inner, verbose,
                                      pressure, o.exact_c11, k, c3, o.outer == "gmres",
-                                     inv_diag_a if o.weighted else None)
+                                     inv_diag_a if o.weighted else None, o.velocity_weight)
     else:
         _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200, flexible=inner_kind == "mgcg")
     return dict(res=res, listed=int(so.n_act), rho=rho, jacobi=n_j, jacobi_state=s_j, woodbury=n_w,
@@ -503,7 +533,7 @@ def _pressure_schur(H, E, cell, c3, gamma, inner):
 def _augmented_minres(H, B, BT, Ct_inv, mass, sdt, wf, smask, fmask, faces, bare, pinv,
                       inner_solve, rhs, rtol, inner, verbose, pressure=None,
                       exact_c11=False, k_pen=0.0, c3_pen=None, gmres=False,
-                      gmres_weight=None):
+                      gmres_weight=None, velocity_weight=1.0):
     """MINRES on the saddle system the Newton step is the Schur complement of,
     ``[[C, B], [B^T, -M/dt]] [s; u] = [r; 0]`` (u = dt M^-1 B^T s, so H s = r), with the
     block-diagonal preconditioner ``diag(Ct^-1, A^-1)``, A = M/dt + B^T Ct^-1 B applied by
@@ -572,7 +602,7 @@ def _augmented_minres(H, B, BT, Ct_inv, mass, sdt, wf, smask, fmask, faces, bare
     if gmres:
         weight = None
         if gmres_weight is not None:     # the diagonals of H and of A, inverted
-            weight = np.concatenate([pinv[smask], gmres_weight[faces]])
+            weight = np.concatenate([pinv[smask], velocity_weight * gmres_weight[faces]])
         _, n, state = fgmres(K, b, ldu, 200, done, weight)
     else:
         _, n, state = minres(K, b, Minv, 400, done)
@@ -724,6 +754,11 @@ def main(argv=None):
                     help="multigrid: the hierarchy built from this Newton matrix of the step "
                          "(0 its first, -1 the one before the stresses' last update), not "
                          "the final one; Ct itself stays current")
+    ap.add_argument("--velocity-weight", type=float, default=1.0,
+                    help="gmres --weighted: a factor on the velocity rows' weight")
+    ap.add_argument("--work", action="store_true",
+                    help="multigrid: the multiply-adds of one V-cycle, against the nonzeros "
+                         "of H and of the face operator (each assembled by probing)")
     ap.add_argument("--gamma", type=float, default=1.0,
                     help="minres3: the weight of the viscous term of the pressure block")
     ap.add_argument("--radial", type=float, default=1.0,
