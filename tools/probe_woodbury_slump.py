@@ -278,18 +278,20 @@ def plug_rigid_modes(coef, wc, coords, comp, floor, verbose=False, min_cells=8):
 
 
 def vcycle_work(hier):
-    """Multiply-adds of one V-cycle (Gauss-Seidel patches), level by level: each patch's
-    rows and its small inverse, the residuals, the rigid corrections, the transfers, the
-    dense solve at the coarsest."""
+    """Multiply-adds of one V-cycle, level by level: each sweep (Gauss-Seidel patches: each
+    patch's rows and its small inverse; damped Jacobi: a residual and a scaling), the
+    residuals, the rigid corrections, the transfers, the dense solve at the coarsest."""
     total = 0
     for lvl, (A, _, _, P) in enumerate(hier.levels):
         if P is None:
             total += 2 * A.n * A.n
             break
-        ptr = np.searchsorted(A.rows, np.arange(A.n + 1))
-        nnz_row = np.diff(ptr)
         pt = hier.patches[lvl]
-        sweep = int((nnz_row[pt.safe] * pt.valid).sum()) + int((pt.valid.sum(1) ** 2).sum())
+        if pt is None:
+            sweep = len(A.vals) + A.n
+        else:
+            nnz_row = np.diff(np.searchsorted(A.rows, np.arange(A.n + 1)))
+            sweep = int((nnz_row[pt.safe] * pt.valid).sum()) + int((pt.valid.sum(1) ** 2).sum())
         total += 2 * hier.nu * sweep
         Z = hier.rigid[lvl]
         zq = 0 if Z is None else 2 * (len(A.vals) + 2 * Z.size)
