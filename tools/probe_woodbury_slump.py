@@ -71,6 +71,8 @@ from _common import bingham_slump_at, scene_at  # noqa: E402
 from _face_multigrid import Hierarchy, Sparse  # noqa: E402
 from taichi_vp.layout import PAD  # noqa: E402
 
+E = np.ones(3) / np.sqrt(3.0)     # the direction of a cell's mean normal stress (pressure)
+
 
 def cg(A, b, M, rtol, maxit, flexible=False):
     """PCG from 0; ``flexible``: Polak-Ribiere beta, for a preconditioner that varies."""
@@ -111,7 +113,6 @@ def ct_inverse(coef, sig, smask, radial, k, deviatoric=False):
     qs = sig[..., :3] @ Qn
     c1 = radial * coef[..., 1]
     c3 = coef[..., 3]
-    E = np.ones(3) / np.sqrt(3.0)
     blk = (c3[..., None, None] * Qn + c1[..., None, None] * qs[..., :, None] * qs[..., None, :]
            + (np.ones_like(c3) if deviatoric else k * c3)[..., None, None] * np.outer(E, E))
     cell = smask[..., 0] & (c3 > 0.0)   # (a listed cell without curvature: none inverted)
@@ -367,7 +368,6 @@ def measure(res, o):
         return tmp_s.to_numpy() * fmask
 
     three_field = o.outer == "minres3"
-    E = np.ones(3) / np.sqrt(3.0)
     Ct_inv, cell, c3 = ct_inverse(coef, sig, smask, radial, k, three_field)
 
     # the preconditioner's face mass: the fractions', or at least mass_floor of a full face
@@ -480,30 +480,40 @@ def measure(res, o):
             inner.append(its)
             return v
 
+    def factorization(r_s, r_u):
+        """P^-1 (r_s, r_u), P = [[Ct, B], [B^T, -M/dt]] by its block factorization, A^-1
+        by the velocity solve (Jacobi on the bare cells): (stress part, velocity part)."""
+        u = inner_solve(BT(Ct_inv(r_s)) - r_u)
+        return Ct_inv(r_s - B(u)) + np.where(bare, pinv * r_s, 0.0), u
+
     def woodbury(r):
-        cr = Ct_inv(r)
-        v = inner_solve(BT(cr))
+        """The Woodbury preconditioner of H: the factorization's stress part at r_u = 0."""
+        z = factorization(r, 0.0)[0]
         if verbose:
             print(f"    outer {len(inner)}: inner {inner[-1]}", flush=True)
-        return cr - Ct_inv(B(v)) + np.where(bare, pinv * r, 0.0)
+        return z
 
     _, n_j, s_j = cg(H, rhs, lambda r: pinv * r, rtol, 5000)
     print(f"  {res} cells: Jacobi {n_j} ({s_j})", flush=True)
     if o.outer in ("minres", "minres3", "gmres"):
         pressure = None
         if three_field:
-            pressure = _pressure_schur(H, E, cell, c3, o.gamma, inner)
-        n_w, s_w = _augmented_minres(H, B, BT, Ct_inv, mass, sdt, wf, smask, fmask, faces,
-                                     bare, pinv, inner_solve, rhs, rtol, inner, verbose,
-                                     pressure, o.exact_c11, k, c3, o.outer == "gmres",
-                                     inv_diag_a if o.weighted else None, o.velocity_weight)
+            pressure = _pressure_schur(H, cell, c3, o.gamma, inner)
+        weight = None
+        if o.weighted:                   # the inverse diagonals of H and of the face operator
+            weight = (pinv[smask], o.velocity_weight * inv_diag_a[faces])
+        n_w, s_w = _saddle_solve(
+            H, B, BT, mass, sdt, wf, smask, fmask, rhs, rtol, inner, verbose,
+            gmres=o.outer == "gmres", factorization=factorization, weight=weight,
+            Ct_inv=Ct_inv, inner_solve=inner_solve, bare=bare, pinv=pinv, pressure=pressure,
+            pen=(k * c3) if o.exact_c11 else None)
     else:
         _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200, flexible=inner_kind == "mgcg")
     return dict(res=res, listed=int(so.n_act), rho=rho, jacobi=n_j, jacobi_state=s_j, woodbury=n_w,
                 woodbury_state=s_w, inner=int(np.mean(inner)) if inner else 0, V=V)
 
 
-def _pressure_schur(H, E, cell, c3, gamma, inner):
+def _pressure_schur(H, cell, c3, gamma, inner):
     """The pressure block of the three-field preconditioner (Cahouet and Chabard's): on a
     cell's mean normal stress ``p`` (its component along E), ``S^-1 p = gamma p / c3 +
     L^-1 p``, where L = B_p dt M^-1 B_p^T is the Newton matrix on pressures alone (the
@@ -532,61 +542,55 @@ def _pressure_schur(H, E, cell, c3, gamma, inner):
     return apply
 
 
-def _augmented_minres(H, B, BT, Ct_inv, mass, sdt, wf, smask, fmask, faces, bare, pinv,
-                      inner_solve, rhs, rtol, inner, verbose, pressure=None,
-                      exact_c11=False, k_pen=0.0, c3_pen=None, gmres=False,
-                      gmres_weight=None, velocity_weight=1.0):
-    """MINRES on the saddle system the Newton step is the Schur complement of,
-    ``[[C, B], [B^T, -M/dt]] [s; u] = [r; 0]`` (u = dt M^-1 B^T s, so H s = r), with the
-    block-diagonal preconditioner ``diag(Ct^-1, A^-1)``, A = M/dt + B^T Ct^-1 B applied by
-    the velocity solve. Nothing is subtracted in the preconditioner, so the velocity solve's
-    error is not amplified. Stops on the stress residual ``|r - H s| <= rtol |r|``."""
+def _saddle_solve(H, B, BT, mass, sdt, wf, smask, fmask, rhs, rtol, inner, verbose, *,
+                  gmres, factorization, weight, Ct_inv, inner_solve, bare, pinv, pressure,
+                  pen):
+    """A Krylov method on the saddle system the Newton step is the Schur complement of,
+    ``K = [[C, B], [B^T, -M/dt]]``, ``K [s; u] = [r; 0]`` (u = dt M^-1 B^T s, so H s = r).
+
+    * ``gmres``: flexible GMRES with the block ``factorization`` (P^-1, the velocity kept),
+      its residual weighted by ``weight`` (stress rows, velocity rows) if given;
+    * else MINRES with the block-diagonal ``diag(Ct^-1, A^-1)`` (A^-1 by ``inner_solve``);
+      ``pen`` (a cell array): the stress block solved exactly instead, ``C + pen E E^T``
+      by CG with Ct; ``pressure``: the three-field pressure block added.
+
+    Stops on the stress residual ``|r - H s| <= rtol |r|``; returns (iterations, state)."""
     ns = int(smask.sum())
-    E3 = np.ones(3) / np.sqrt(3.0)
     d_face = np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)
 
     def split(y):
         s = np.zeros(smask.shape)
         s[smask] = y[:ns]
         u = np.zeros(fmask.shape)
-        u[faces] = y[ns:]
+        u[fmask] = y[ns:]
         return s, u
+
+    def join(s, u):
+        return np.concatenate([s[smask], u[fmask]])
+
+    def C(s):                                          # C s = H s - B D B^T s
+        return H(s) - B(d_face * BT(s))
 
     def K(y):
         s, u = split(y)
-        c_s = H(s) - B(d_face * BT(s))                 # C s = H s - B D B^T s
-        top = c_s + B(u)
-        bot = BT(s) - mass * u
-        return np.concatenate([top[smask], bot[faces]])
+        return join(C(s) + B(u), BT(s) - mass * u)
 
-    pen = np.where(smask[..., 0], k_pen * c3_pen, 0.0) if exact_c11 else None
-
-    def c11(s):                                        # C + k c3 E E^T, off the bare cells
+    def c11(s):                                        # C + pen E E^T, off the bare cells
         s = np.where(bare, 0.0, s)
-        y = H(s) - B(d_face * BT(s))
-        y[..., :3] += (pen * (s[..., :3] @ E3))[..., None] * E3
+        y = C(s)
+        y[..., :3] += (pen * (s[..., :3] @ E))[..., None] * E
         return np.where(bare, 0.0, y)
-
-    def ldu(y):
-        """The block factorization (the Woodbury form, with the velocity kept):
-        P = [[Ct, B], [B^T, -M/dt]] with A^-1 applied by the velocity solve."""
-        s, u = split(y)
-        ys = Ct_inv(s)
-        zu = inner_solve(BT(ys) - u)
-        zs = Ct_inv(s - B(zu)) + np.where(bare, pinv * s, 0.0)
-        return np.concatenate([zs[smask], zu[faces]])
 
     def Minv(y):
         s, u = split(y)
-        if exact_c11:
-            z, its, _ = cg(c11, np.where(bare, 0.0, s), Ct_inv, 1e-8, 2000)
-            top = z + np.where(bare, pinv * s, 0.0)
+        if pen is not None:
+            top = cg(c11, np.where(bare, 0.0, s), Ct_inv, 1e-8, 2000)[0]
         else:
-            top = Ct_inv(s) + np.where(bare, pinv * s, 0.0)
+            top = Ct_inv(s)
+        top = top + np.where(bare, pinv * s, 0.0)
         if pressure is not None:                       # the three-field preconditioner
-            top[..., :3] += pressure(s[..., :3] @ E3)[..., None] * E3
-        bot = inner_solve(u)
-        return np.concatenate([top[smask], bot[faces]])
+            top[..., :3] += pressure(s[..., :3] @ E)[..., None] * E
+        return join(top, inner_solve(u))
 
     nb = float(np.linalg.norm(rhs[smask]))
     its = []
@@ -600,12 +604,10 @@ def _augmented_minres(H, B, BT, Ct_inv, mass, sdt, wf, smask, fmask, faces, bare
                   flush=True)
         return res <= rtol
 
-    b = np.concatenate([rhs[smask], np.zeros(int(fmask.sum()))])
+    b = join(rhs, np.zeros(fmask.shape))
     if gmres:
-        weight = None
-        if gmres_weight is not None:     # the diagonals of H and of A, inverted
-            weight = np.concatenate([pinv[smask], velocity_weight * gmres_weight[faces]])
-        _, n, state = fgmres(K, b, ldu, 200, done, weight)
+        w = None if weight is None else np.concatenate(weight)
+        _, n, state = fgmres(K, b, lambda y: join(*factorization(*split(y))), 200, done, w)
     else:
         _, n, state = minres(K, b, Minv, 400, done)
     return n, state
