@@ -49,6 +49,12 @@ with
 
 Each stops on the stress residual, ``|r - H s| <= rtol |r|``, as the CG does.
 
+``--kernel-face-operator`` takes the face operator from the package's stencil kernel
+(:mod:`taichi_vp.face_operator`, assembled element by element) instead of probing, prints
+its largest difference from the probed matrix and the times of its setup and product
+against a product with H; with ``--smoother patches-gs`` the finest level's sweeps are
+the package's kernel too (:mod:`taichi_vp.face_smoother`), checked against the probe's.
+
 ``--spectrum`` instead assembles ``H`` (a column per stress unknown) and prints the
 eigenvalues of ``D^-1/2 H D^-1/2`` (D its diagonal, which is Jacobi's): the extremes, how
 many lie below 1e-3 and 1e-2, and for the smallest modes the share of their curvature that
@@ -252,6 +258,89 @@ def face_matrix(A, fmask):
     return M, R - PAD, where[:, 3], fmask
 
 
+def kernel_face_matrix(so, sdt, fmask, k, radial, faces):
+    """The face operator from :class:`taichi_vp.face_operator.FaceOperator` (the stencil
+    kernel; the probe's own Ct when ``mass_floor`` is 0), as a Sparse matrix in the
+    ordering of :func:`face_matrix`. Returns (matrix, median seconds of its setup, the
+    operator)."""
+    from taichi_vp.face_operator import FaceOperator
+    fop = FaceOperator(so.grid, k=k, radial=radial)
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        fop.setup(so, sdt)
+        times.append(time.perf_counter() - t0)
+    def median_s(fn, reps=20):
+        ts = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts))
+
+    # against the Newton matrix's own product, same process, same listed indices
+    ws = so.grid.w_stress.to_numpy()
+    so.cg.p.from_numpy(np.random.default_rng(7).standard_normal(ws.shape) * (ws > 0))
+    h_s = median_s(lambda: so.hessian_product(so.cg.p, so.cg.hp, sdt, eps=0.0))
+    so.tv.from_numpy(np.random.default_rng(8).standard_normal(fmask.shape) * fmask)
+    a_s = median_s(lambda: fop.apply(so, so.tv, so.tv2))
+    print(f"    a product with H {h_s * 1e3:.2f} ms, with the face stencil {a_s * 1e3:.2f} ms "
+          f"(medians of 20); the stencil's setup {np.median(times) / h_s:.1f} products with H",
+          flush=True)
+    st = fop.stencil_numpy()                              # (q, c, c2, a, b, e)
+    act = so.act.to_numpy()[:fop.n]
+    nf = int(fmask.sum())
+    ids = -np.ones(fmask.shape, np.int64)
+    ids[fmask] = np.arange(nf)
+    q, c, c2, a, b, e = np.nonzero(st)
+    I = act[q]
+    J = I + np.stack([a, b, e], 1) - 1
+    shape = np.array(fmask.shape[:3])
+    n = shape - 2 * PAD - 1
+    for d in range(3):
+        if so.grid.walls.periodic(d):                      # wrap
+            J[:, d] = (J[:, d] - PAD) % n[d] + PAD
+    rows = ids[I[:, 0], I[:, 1], I[:, 2], c]
+    cols = ids[J[:, 0], J[:, 1], J[:, 2], c2]
+    assert (rows >= 0).all() and (cols >= 0).all(), "a stencil entry off the active faces"
+    return Sparse(rows, cols, st[q, c, c2, a, b, e], nf), float(np.median(times)), fop
+
+
+def kernel_smoother(so, fop, hier, fmask):
+    """The finest level's Gauss-Seidel sweeps by the package's kernel
+    (:class:`taichi_vp.face_smoother.EdgePatchGS`, the same patches in the same order),
+    checked against the probe's sweep once and timed against a product with H."""
+    from taichi_vp.face_smoother import EdgePatchGS
+    gs = EdgePatchGS(fop)
+    t0 = time.perf_counter()
+    gs.setup(so)
+    setup_s = time.perf_counter() - t0
+    bf, xf = so.tv, so.tv2
+
+    def sweep(b, x, reverse=False):
+        full = np.zeros(fmask.shape)
+        full[fmask] = b
+        bf.from_numpy(full)
+        full[fmask] = x
+        xf.from_numpy(full)
+        gs.sweep(so, bf, xf, reverse)
+        return xf.to_numpy()[fmask]
+
+    rng = np.random.default_rng(9)
+    b, x = rng.standard_normal(hier.levels[0][0].n), rng.standard_normal(hier.levels[0][0].n)
+    want = hier.patches[0].sweep(b, x, reverse=True)
+    err = np.abs(sweep(b, x, True) - want).max() / np.abs(want).max()
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        gs.sweep(so, bf, xf)
+        times.append(time.perf_counter() - t0)
+    print(f"    patch Gauss-Seidel kernel: setup {setup_s * 1e3:.1f} ms, a sweep "
+          f"{np.median(times) * 1e3:.2f} ms (median of 5), relative difference from the "
+          f"probe's sweep {err:.1e}", flush=True)
+    hier.patches[0].sweep = sweep
+
+
 def plug_rigid_modes(coef, wc, coords, comp, floor, verbose=False, min_cells=8):
     """The six rigid motions of each connected region of stiff cells (fluid cells whose
     Newton curvature is the floor: the rigid ones and those just yielded), on the faces of
@@ -381,6 +470,16 @@ def measure(res, o):
     V = so.rheology.mubar * dt / (so.density * g.h ** 2)    # the viscous number
     # A assembled (its diagonal preconditions the exact velocity solve)
     A_sp, coords, comp, faces = face_matrix(A, fmask)
+    if o.kernel_face_operator:
+        # the same operator from the package's stencil kernel (assembled element by element)
+        A_k, assemble_s, fop = kernel_face_matrix(so, sdt, fmask, k, radial, faces)
+        err = np.abs((A_k @ np.ones(A_k.n)) - (A_sp @ np.ones(A_sp.n))).max()
+        y = np.random.default_rng(6).standard_normal(A_sp.n)
+        err = max(err, float(np.abs(A_k @ y - A_sp @ y).max()))
+        print(f"    face operator kernel: {assemble_s * 1e3:.1f} ms (median of 5), "
+              f"largest difference from probing {err / np.abs(A_sp.diag).max():.1e} of the "
+              f"largest diagonal entry", flush=True)
+        A_sp = A_k
     diag_a = np.zeros(wf.shape)
     diag_a[faces] = A_sp.diag
     inv_diag_a = np.where(fmask & (diag_a > 0.0), 1.0 / np.where(diag_a > 0.0, diag_a, 1.0), 0.0)
@@ -409,6 +508,8 @@ def measure(res, o):
         hier = Hierarchy(A_mg, coords, comp, nu=nu, block=block, rigid=rigid, modes=modes,
                          linear=interp == "linear", smoother=smoother, coarsest=coarsest,
                          surface_neumann=surface_neumann)
+        if o.kernel_face_operator and smoother == "patches-gs" and o.stale is None:
+            kernel_smoother(so, fop, hier, fmask)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if o.work:
@@ -765,6 +866,9 @@ def main(argv=None):
                          "of H and of the face operator (each assembled by probing)")
     ap.add_argument("--gamma", type=float, default=1.0,
                     help="minres3: the weight of the viscous term of the pressure block")
+    ap.add_argument("--kernel-face-operator", action="store_true",
+                    help="the face operator from the package's stencil kernel "
+                         "(taichi_vp.face_operator), checked against probing and timed")
     ap.add_argument("--radial", type=float, default=1.0,
                     help="the share of the potential's radial curvature kept in Ct")
     args = ap.parse_args(argv)
