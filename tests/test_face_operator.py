@@ -34,8 +34,8 @@ def state(request):
         grid = vp.MacGrid((5, 4, 6), 0.1, _walls("periodic"))
         random_state(grid, rng)
     else:
-        grid = vp.MacGrid((6, 5, 7), 0.1, _walls("walls"))
-        block(grid, (0.0, 0.0, 0.0), (0.43, 0.31, 0.52))
+        grid = vp.MacGrid((8, 7, 9), 0.1, _walls("walls"))
+        block(grid, (0.0, 0.0, 0.0), (0.63, 0.45, 0.72))
     solver = vp.StressSolver(grid, vp.bingham(2.0, 30.0), RHO)
     solver.sigma.from_numpy(random_stress(grid, rng, scale=20.0))
     sdt = DT / RHO
@@ -187,3 +187,49 @@ def test_edge_patch_gauss_seidel_is_the_reference_sweep_and_smooths(state):
     x_star = np.linalg.solve(a_mat, b)
     energy = lambda e: float(e @ a_mat @ e)   # noqa: E731
     assert energy(want - x_star) < 0.5 * energy(x0 - x_star)
+
+
+def _coarse_dense(level):
+    """A coarse level's stencil as a dense matrix on its faces (C order of (i, j, k, c))."""
+    ex = level.exists.to_numpy() > 0
+    ids = -np.ones(ex.shape, np.int64)
+    ids[ex] = np.arange(ex.sum())
+    st = level.stencil_numpy()
+    act = level.act.to_numpy()[:level.n_act]
+    a_mat = np.zeros((ex.sum(),) * 2)
+    for q, c, c2, a, b, e in zip(*np.nonzero(st)):
+        J = act[q] + np.array([a, b, e]) - 2
+        a_mat[ids[tuple(act[q]) + (c,)], ids[tuple(J) + (c2,)]] += st[q, c, c2, a, b, e]
+    return a_mat, ex
+
+
+def test_galerkin_levels_are_the_probes(state):
+    """Two coarse levels by the kernels against the probe's numpy prolongation and
+    Galerkin product (tools/_face_multigrid.py, whose V-cycle the probe measured)."""
+    grid, solver, fop, rng = state
+    if any(grid.walls.periodic(d) for d in range(3)):
+        pytest.skip("coarse levels: walls only")
+    import os
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "tools"))
+    from _face_multigrid import Sparse, galerkin, prolongation
+    from taichi_vp.face_multigrid import CoarseLevel
+
+    a_mat, ids = _dense(grid, solver, fop)
+    fmask = grid.w_face.to_numpy() > 0
+    where = np.argwhere(fmask)
+    coords, comp = where[:, :3] - PAD, where[:, 3]
+    r, c = np.nonzero(a_mat)
+    A = Sparse(r, c, a_mat[r, c], a_mat.shape[0])
+    lvl1 = CoarseLevel(grid.n, grid.real)
+    lvl1.build(solver.act, solver.n_act, fop.slot, fop.stencil, grid.w_face, False, True, True)
+    lvl2 = CoarseLevel(lvl1.n, grid.real)
+    lvl2.build(lvl1.act, lvl1.n_act, lvl1.slot, lvl1.stencil, lvl1.exists, True, True, True)
+    for level in (lvl1, lvl2):
+        P, coords, comp, nc = prolongation(coords, comp, True, True)
+        A = galerkin(A, P, nc)
+        got, ex = _coarse_dense(level)
+        assert ex.sum() == nc and nc >= 12
+        assert np.array_equal(np.argwhere(ex)[:, :3] - PAD, coords)
+        want = A.dense()
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()

@@ -306,6 +306,47 @@ def kernel_face_matrix(so, sdt, fmask, k, radial, faces):
     return Sparse(rows, cols, st[q, c, c2, a, b, e], nf), float(np.median(times)), fop
 
 
+def kernel_levels(so, fop, hier):
+    """The coarse levels' operators by the package's Galerkin kernel
+    (:class:`taichi_vp.face_multigrid.CoarseLevel`), checked against the probe's and
+    timed (the median of 5 builds of all levels below the finest but the coarsest)."""
+    from taichi_vp.face_multigrid import CoarseLevel
+    g = so.grid
+    serial = bool(so.serial_kernels())
+    levels = []
+    n = g.n
+    for _ in range(len(hier.levels) - 1):
+        levels.append(CoarseLevel(n, g.real))
+        n = levels[-1].n
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        fine = (so.act, so.n_act, fop.slot, fop.stencil, g.w_face, False)
+        for lv in levels:
+            lv.build(*fine, True, serial)
+            fine = (lv.act, lv.n_act, lv.slot, lv.stencil, lv.exists, True)
+        times.append(time.perf_counter() - t0)
+    worst = 0.0
+    for lvl, lv in enumerate(levels, start=1):
+        ex = lv.exists.to_numpy() > 0
+        ids = -np.ones(ex.shape, np.int64)
+        ids[ex] = np.arange(ex.sum())
+        st = lv.stencil_numpy()
+        act = lv.act.to_numpy()[:lv.n_act]
+        q, c, c2, a, b, e = np.nonzero(st)
+        I = act[q]
+        J = I + np.stack([a, b, e], 1) - 2
+        Ak = Sparse(ids[I[:, 0], I[:, 1], I[:, 2], c], ids[J[:, 0], J[:, 1], J[:, 2], c2],
+                    st[q, c, c2, a, b, e], int(ex.sum()))
+        Ap = hier.levels[lvl][0]
+        y = np.random.default_rng(10 + lvl).standard_normal(Ap.n)
+        assert Ak.n == Ap.n, (lvl, Ak.n, Ap.n)
+        worst = max(worst, float(np.abs(Ak @ y - Ap @ y).max() / np.abs(Ap.diag).max()))
+    print(f"    Galerkin kernel: levels {[lv.faces() for lv in levels]} faces, "
+          f"{np.median(times) * 1e3:.1f} ms (median of 5), largest difference from the "
+          f"probe's {worst:.1e} of the largest diagonal entry", flush=True)
+
+
 def kernel_smoother(so, fop, hier, fmask):
     """The finest level's Gauss-Seidel sweeps by the package's kernel
     (:class:`taichi_vp.face_smoother.EdgePatchGS`, the same patches in the same order),
@@ -508,8 +549,11 @@ def measure(res, o):
         hier = Hierarchy(A_mg, coords, comp, nu=nu, block=block, rigid=rigid, modes=modes,
                          linear=interp == "linear", smoother=smoother, coarsest=coarsest,
                          surface_neumann=surface_neumann)
-        if o.kernel_face_operator and smoother == "patches-gs" and o.stale is None:
-            kernel_smoother(so, fop, hier, fmask)
+        if o.kernel_face_operator and o.stale is None:
+            if surface_neumann and interp == "linear" and mass_floor == 0.0:
+                kernel_levels(so, fop, hier)
+            if smoother == "patches-gs":
+                kernel_smoother(so, fop, hier, fmask)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if o.work:
