@@ -16,7 +16,8 @@ _face_multigrid.py``, which measured it):
   low wall (coarse plane 0: the slump's floor and symmetry planes, where the normal
   velocity is 0), where it keeps half.
 
-A coarse level's operator is a stencil of 3 x 125 entries per face row (every offset up
+A coarse level lists the indices of its faces and the next index along each axis (where
+an edge holding the face sits). Its operator is a stencil of 3 x 125 entries per face row (every offset up
 to two indices along each axis: what P^T A P reaches from the fine 15-entry stencil and,
 on the next level, from itself), on the level's own listed indices. The levels keep what
 they build between the setup and the cycles of one Newton step, nothing across steps.
@@ -26,7 +27,8 @@ Walls only: along a periodic axis the coarse planes would not wrap (not built ye
 import numpy as np
 import taichi as ti
 
-from .face_operator import FACE_STENCIL, ROW, _slots
+from .boundaries import FREE_SLIP, PERIODIC
+from .face_operator import FACE_STENCIL, ROW, Level, _slots
 from .layout import PAD
 from . import operators as ops
 
@@ -50,6 +52,7 @@ class CoarseLevel:
         self.rows = ti.ndarray(ti.i32, S[0] * S[1])
         self.slot = ti.ndarray(ti.i32, S)
         self.n_act = 0
+        self.walls = ti.Vector([FREE_SLIP] * 6, dt=ti.i32)   # (nothing wraps)
         self.capacity = 0
         self.stencil = None     # (capacity, 3 * CROW)
         self.fine_capacity = 0
@@ -58,26 +61,29 @@ class CoarseLevel:
         self.table.from_numpy(np.array([[(c2,) + o for c2, o in row] for row in FACE_STENCIL],
                                        np.int32))
 
-    def build(self, fine_act, fine_n_act, fine_slot, fine_stencil, fine_faces,
-              fine_full: bool, surface_neumann: bool, serial: bool) -> None:
-        """The coarse faces, P and A_c = P^T A P from a finer level: its listed indices
-        (act, count, slot), stencil (the 15-entry one of the face operator, or a coarse
-        level's: ``fine_full``) and faces (an array > 0 on its unknowns: W_f, or a coarse
-        level's ``exists``)."""
-        _mark_coarse(fine_act, fine_n_act, fine_faces, self.exists, self.mark)
+    def build(self, fine, surface_neumann: bool, serial: bool) -> None:
+        """The coarse faces, P and A_c = P^T A P from a finer level (a
+        :class:`taichi_vp.face_operator.Level`: the face operator's or a coarse level's)."""
+        if any(fine.walls[2 * d] == PERIODIC for d in range(3)):
+            raise NotImplementedError("coarse face levels along a periodic axis")
+        _mark_coarse(fine.act, fine.n_act, fine.faces, self.exists, self.mark)
         self.n_act = int(ops.list_marked(self.mark, self.act, self.rows))
         _slots(self.act, self.n_act, self.slot)
         if self.n_act > self.capacity:
             self.capacity = max(64, int(1.25 * self.n_act))
             self.stencil = ti.ndarray(self.real, (self.capacity, 3 * CROW))
-        if fine_n_act > self.fine_capacity:
-            self.fine_capacity = max(64, int(1.25 * fine_n_act))
+        if fine.n_act > self.fine_capacity:
+            self.fine_capacity = max(64, int(1.25 * fine.n_act))
             self.weights = ti.ndarray(self.real, (self.fine_capacity, 3 * PARENTS))
-        _prolongation(fine_act, fine_n_act, fine_faces, self.exists, self.weights,
+        _prolongation(fine.act, fine.n_act, fine.faces, self.exists, self.weights,
                       surface_neumann)
-        _galerkin(fine_act, fine_n_act, fine_slot, fine_stencil, fine_full, self.table,
-                  self.weights,
-                  self.act, self.n_act, self.slot, self.stencil, serial)
+        _galerkin(fine.act, fine.n_act, fine.slot, fine.stencil, fine.full, self.table,
+                  self.weights, self.act, self.n_act, self.slot, self.stencil, serial)
+
+    def level(self) -> Level:
+        """This level, for its smoother and the next level's build."""
+        return Level(self.act, self.n_act, self.slot, self.stencil, self.exists, True,
+                     self.walls)
 
     def faces(self) -> int:
         """How many coarse faces exist."""
@@ -106,7 +112,10 @@ def _mark_coarse(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
             if faces[I][c] > 0.0 and L[c] % 2 == 0:
                 J = L // 2 + PAD
                 exists[J][c] = 1.0
-                mark[J] = 1
+                # listed: the face's index, and those whose edges hold it at offset -1
+                # (an edge's patch is visited at the edge's own index)
+                for o in ti.static(((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1))):
+                    mark[J + ti.Vector(o)] = 1
 
 
 @ti.func

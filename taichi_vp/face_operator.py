@@ -31,6 +31,8 @@ the fluid, not the box. ``setup`` reads the solver's current coefficients and st
 keeps nothing else between calls.
 """
 
+from typing import NamedTuple
+
 import taichi as ti
 
 from .boundaries import PERIODIC
@@ -71,6 +73,21 @@ def _lookup_table():
         for j, (c2, o) in enumerate(row):
             t[c, c2, (o[0] + 1) * 9 + (o[1] + 1) * 3 + o[2] + 1] = j
     return t
+
+
+class Level(NamedTuple):
+    """What the smoother and the Galerkin product read of a level: its listed storage
+    indices (``act``, the first ``n_act``), their positions (``slot``, -1 off the list),
+    the operator's stencil, an array > 0 on the level's unknown faces, whether the stencil
+    is a coarse level's (3 x 125 entries a row) or the face operator's (15), and the walls
+    (periodic axes wrap; coarse levels have none)."""
+    act: object
+    n_act: int
+    slot: object
+    stencil: object
+    faces: object
+    full: bool
+    walls: object
 
 
 class FaceOperator:
@@ -129,6 +146,12 @@ class FaceOperator:
         g = self.grid
         _stencil_apply(solver.act, self.n, self.stencil, x, g.w_face, g.walls_vec, out,
                        bool(solver.serial_kernels()))
+
+    def level(self, solver) -> Level:
+        """This operator as the finest level of a multigrid."""
+        g = self.grid
+        return Level(solver.act, self.n, self.slot, self.stencil, g.w_face, False,
+                     g.walls_vec)
 
     def stencil_numpy(self):
         """The stencil as a numpy array (n listed, 3 components, 3 components, 3, 3, 3):

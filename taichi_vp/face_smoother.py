@@ -5,20 +5,22 @@ grad-div part of weight ``1/k`` (the pressure curvature in Ct is small), so a po
 smoother leaves the fields without divergence unsmoothed. Those are, locally, the curls
 of edge functions, each on the four faces around one edge (docs/performance.md). So each
 sweep visits every edge's patch (an edge family after another, the edges of a family in
-the listed order) and gives its active faces (at least two) the exact correction of the
+the listed order) and gives its unknown faces (at least two) the exact correction of the
 residual left by the patches before it: ``x_p += A_pp^-1 (b - A x)_p``.
 
-``EdgePatchGS(face_operator).setup(solver)`` inverts each patch's block of A (after the
-operator's ``setup``); ``sweep(solver, b, x, reverse)`` runs one sweep in place on x,
-forward or backward (the families and the edges in reverse order). A forward sweep
-followed by a backward one is a symmetric smoother. It is multiplicative, so on a CPU the
-sweep runs on one thread, in a fixed order (bit-reproducible); a coloured, parallel sweep
+``EdgePatchGS().setup(level, serial)`` inverts each patch's block of a level's operator
+(a :class:`taichi_vp.face_operator.Level`: the face operator's 15-entry stencil, or a
+coarse level's, :mod:`taichi_vp.face_multigrid`); ``sweep(b, x, reverse)`` runs one sweep
+in place on x, forward or backward (the families and the edges in reverse order). A
+forward sweep followed by a backward one is a symmetric smoother. It is multiplicative,
+so it runs on one thread, in a fixed order (bit-reproducible); a coloured, parallel sweep
 for a GPU is not built yet.
 """
 
 import taichi as ti
 
 from .face_operator import FACE_STENCIL, ROW, _neighbour
+from .face_multigrid import CROW, SPAN
 from .layout import STRAIN_STENCIL
 from . import operators as ops
 
@@ -26,50 +28,55 @@ FAMILIES = (3, 4, 5)          # the edge families: stress components sxy, sxz, s
 PATCH = 16                    # a patch's inverse block: 4 x 4
 
 
-def _block_entry(a, b, s):
+def _block_entry(a, b, s, full):
     """Where the entry (face a, face b) of family s's patch sits in face a's row."""
     ca, oa, _ = STRAIN_STENCIL[s][a]
     cb, ob, _ = STRAIN_STENCIL[s][b]
-    return ca * ROW + FACE_STENCIL[ca].index((cb, tuple(y - x for x, y in zip(oa, ob))))
+    d = tuple(y - x for x, y in zip(oa, ob))
+    if full:
+        return ca * CROW + cb * SPAN ** 3 + ((d[0] + 2) * SPAN + d[1] + 2) * SPAN + d[2] + 2
+    return ca * ROW + FACE_STENCIL[ca].index((cb, d))
 
 
-_BLOCK = tuple(tuple(tuple(_block_entry(a, b, s) for b in range(4)) for a in range(4))
-               for s in FAMILIES)
+_BLOCK = tuple(tuple(tuple(tuple(_block_entry(a, b, s, full) for b in range(4))
+                           for a in range(4)) for s in FAMILIES) for full in (False, True))
 
 
 class EdgePatchGS:
-    """Multiplicative Schwarz (Gauss-Seidel) over each edge's four faces, on the stencil
-    of a :class:`taichi_vp.face_operator.FaceOperator`."""
+    """Multiplicative Schwarz (Gauss-Seidel) over each edge's four faces, on a level's
+    stencil."""
 
-    def __init__(self, face_operator):
-        self.op = face_operator
+    def __init__(self):
         self.capacity = 0
         self.inv = None        # (capacity, 3 families * PATCH)
+        self.lv = None
 
-    def setup(self, solver) -> None:
-        """Invert each patch's block at the operator's current stencil."""
-        n = self.op.n
+    def setup(self, level, serial: bool) -> None:
+        """Invert each patch's block at the level's current stencil (kept: ``sweep``
+        reads this level until the next setup)."""
+        n = level.n_act
         if n > self.capacity:
             cap = max(64, int(1.25 * n))
-            self.inv = ti.ndarray(self.op.grid.real, (cap, len(FAMILIES) * PATCH))
+            self.inv = ti.ndarray(level.stencil.dtype, (cap, len(FAMILIES) * PATCH))
             self.capacity = cap
-        _patch_inverses(solver.act, n, self.op.slot, self.op.stencil, self.op.grid.w_face,
-                        self.inv, bool(solver.serial_kernels()))
+        self.lv = level
+        _patch_inverses(level.act, n, level.slot, level.stencil, level.faces, self.inv,
+                        level.full, serial)
 
-    def sweep(self, solver, b, x, reverse: bool = False) -> None:
-        """One Gauss-Seidel sweep over the patches for A x = b, in place on x (face arrays;
-        x is read on the active faces and changed only there)."""
-        g = self.op.grid
-        _sweep(solver.act, self.op.n, self.op.slot, self.op.stencil, self.inv, g.w_face,
-               g.walls_vec, b, x, reverse)
+    def sweep(self, b, x, reverse: bool = False) -> None:
+        """One Gauss-Seidel sweep over the patches for A x = b, in place on x (face arrays
+        of the level; x is read on its unknown faces and changed only there)."""
+        lv = self.lv
+        _sweep(lv.act, lv.n_act, lv.slot, lv.stencil, self.inv, lv.faces, lv.walls, b, x,
+               lv.full, reverse)
 
 
 @ti.kernel
 def _patch_inverses(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
-                    st: ti.types.ndarray(), wf: ti.types.ndarray(), inv: ti.types.ndarray(),
-                    serial: ti.template()):
-    """inv[q, family] = the inverse of the patch's block on its active faces (0 in the
-    rows and columns of the others; all 0 for a patch of fewer than two active faces)."""
+                    st: ti.types.ndarray(), faces: ti.types.ndarray(),
+                    inv: ti.types.ndarray(), full: ti.template(), serial: ti.template()):
+    """inv[q, family] = the inverse of the patch's block on its unknown faces (0 in the
+    rows and columns of the others; all 0 for a patch of fewer than two unknown faces)."""
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
@@ -78,7 +85,7 @@ def _patch_inverses(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray()
             ok = ti.Vector([0.0, 0.0, 0.0, 0.0])
             for a in ti.static(range(4)):
                 c, o, _ = ti.static(STRAIN_STENCIL[s][a])
-                if wf[I + ti.Vector(o)][c] > 0.0:
+                if faces[I + ti.Vector(o)][c] > 0.0:
                     ok[a] = 1.0
             m = ti.Matrix([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0],
                            [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
@@ -88,7 +95,7 @@ def _patch_inverses(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray()
                     row = slot[I + ti.Vector(oa)]
                     for b in ti.static(range(4)):
                         if ok[b] > 0.0:
-                            m[a, b] = st[row, _BLOCK[f][a][b]]
+                            m[a, b] = st[row, _BLOCK[int(full)][f][a][b]]
                 else:
                     m[a, a] = 1.0
             r = m.inverse()
@@ -100,21 +107,30 @@ def _patch_inverses(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray()
 
 
 @ti.func
-def _row_times(st: ti.template(), row, c: ti.template(), x: ti.template(), P, walls, nn):
+def _row_times(st: ti.template(), row, c: ti.template(), x: ti.template(), P, walls, nn,
+               full: ti.template()):
     """(A x) at face P of component c, whose row is listed at ``row``."""
     acc = 0.0
-    for j in ti.static(range(ROW)):
-        c2, o = ti.static(FACE_STENCIL[c][j])
-        acc += st[row, c * ROW + j] * x[_neighbour(P, o, walls, nn)][c2]
+    if ti.static(full):
+        for c2 in ti.static(range(3)):
+            for pos in range(SPAN ** 3):
+                v = st[row, c * CROW + c2 * SPAN ** 3 + pos]
+                if v != 0.0:
+                    J = P + ti.Vector([pos // 25 - 2, (pos // 5) % 5 - 2, pos % 5 - 2])
+                    acc += v * x[J][c2]
+    else:
+        for j in ti.static(range(ROW)):
+            c2, o = ti.static(FACE_STENCIL[c][j])
+            acc += st[row, c * ROW + j] * x[_neighbour(P, o, walls, nn)][c2]
     return acc
 
 
 @ti.kernel
 def _sweep(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
-           st: ti.types.ndarray(), inv: ti.types.ndarray(), wf: ti.types.ndarray(),
+           st: ti.types.ndarray(), inv: ti.types.ndarray(), faces: ti.types.ndarray(),
            walls: ops.walls_t, b: ti.types.ndarray(), x: ti.types.ndarray(),
-           reverse: ti.template()):
-    nn = ops._sizes(wf)
+           full: ti.template(), reverse: ti.template()):
+    nn = ops._sizes(faces)
     for k in ti.static(range(len(FAMILIES))):
         f = ti.static(len(FAMILIES) - 1 - k if reverse else k)
         s = ti.static(FAMILIES[f])
@@ -128,13 +144,13 @@ def _sweep(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
                 for a in ti.static(range(4)):
                     c, o, _ = ti.static(STRAIN_STENCIL[s][a])
                     P = I + ti.Vector(o)
-                    if wf[P][c] > 0.0:
-                        r[a] = b[P][c] - _row_times(st, slot[P], c, x, P, walls, nn)
+                    if faces[P][c] > 0.0:
+                        r[a] = b[P][c] - _row_times(st, slot[P], c, x, P, walls, nn, full)
                 for a in ti.static(range(4)):
                     c, o, _ = ti.static(STRAIN_STENCIL[s][a])
                     P = I + ti.Vector(o)
                     dx = 0.0
                     for e in ti.static(range(4)):
                         dx += inv[q, f * PATCH + 4 * a + e] * r[e]
-                    if wf[P][c] > 0.0:
+                    if faces[P][c] > 0.0:
                         x[P][c] = x[P][c] + dx

@@ -10,9 +10,10 @@ import taichi_vp as vp
 from taichi_vp import operators as ops
 from taichi_vp.face_operator import FaceOperator
 from taichi_vp.face_smoother import EdgePatchGS
+from taichi_vp.face_vcycle import FaceMultigrid
 from taichi_vp.layout import EDGE_CELLS, PAD, STRAIN_STENCIL
 
-from helpers import block, random_state, random_stress
+from helpers import random_state, random_stress
 
 DT = 0.05
 RHO = 1000.0
@@ -34,8 +35,13 @@ def state(request):
         grid = vp.MacGrid((5, 4, 6), 0.1, _walls("periodic"))
         random_state(grid, rng)
     else:
+        # a block with a ragged top: coarse levels then have edges whose index holds no
+        # face of their own, only faces one index below
         grid = vp.MacGrid((8, 7, 9), 0.1, _walls("walls"))
-        block(grid, (0.0, 0.0, 0.0), (0.63, 0.45, 0.72))
+        x = grid.cell_centres()
+        top = 0.45 + 0.25 * rng.uniform(size=grid.n[:2])[..., None]
+        phi = np.maximum.reduce([x[..., 0] - 0.63, x[..., 1] - 0.55, x[..., 2] - top])
+        grid.set_phi(phi)
     solver = vp.StressSolver(grid, vp.bingham(2.0, 30.0), RHO)
     solver.sigma.from_numpy(random_stress(grid, rng, scale=20.0))
     sdt = DT / RHO
@@ -146,10 +152,12 @@ def _dense(grid, solver, fop):
     return a_mat, ids
 
 
-def _reference_sweep(solver, fop, a_mat, ids, b, x, reverse):
+def _reference_sweep(a_mat, ids, b, x, reverse):
     """Gauss-Seidel over the edge patches in numpy: families sxy, sxz, syz, each edge of
-    a family in the listed order; each patch of at least two active faces solved exactly."""
-    act = solver.act.to_numpy()[:fop.n]
+    a family in index order (every storage index); each patch of at least two unknown
+    faces (ids >= 0) solved exactly."""
+    act = np.argwhere(np.ones(ids.shape[:3], bool))[:, :3]
+    act = act[np.all((act >= 1) & (act < np.array(ids.shape[:3]) - 1), axis=1)]
     patches = []
     for s in (3, 4, 5):
         for I in act:
@@ -166,20 +174,20 @@ def _reference_sweep(solver, fop, a_mat, ids, b, x, reverse):
 
 def test_edge_patch_gauss_seidel_is_the_reference_sweep_and_smooths(state):
     grid, solver, fop, rng = state
-    gs = EdgePatchGS(fop)
-    gs.setup(solver)
+    gs = EdgePatchGS()
+    gs.setup(fop.level(solver), True)
     a_mat, ids = _dense(grid, solver, fop)
     fmask = grid.w_face.to_numpy() > 0
     b = rng.standard_normal(a_mat.shape[0])
     x0 = rng.standard_normal(a_mat.shape[0])
-    want = _reference_sweep(solver, fop, a_mat, ids, b, x0, False)
-    want = _reference_sweep(solver, fop, a_mat, ids, b, want, True)
+    want = _reference_sweep(a_mat, ids, b, x0, False)
+    want = _reference_sweep(a_mat, ids, b, want, True)
     bb, xx = (np.zeros(fmask.shape) for _ in range(2))
     bb[fmask], xx[fmask] = b, x0
     solver.tv.from_numpy(bb)
     solver.tv2.from_numpy(xx)
-    gs.sweep(solver, solver.tv, solver.tv2)
-    gs.sweep(solver, solver.tv, solver.tv2, reverse=True)
+    gs.sweep(solver.tv, solver.tv2)
+    gs.sweep(solver.tv, solver.tv2, reverse=True)
     got = solver.tv2.to_numpy()
     assert np.abs(got[fmask] - want).max() <= 1e-10 * np.abs(want).max()
     assert np.all(got[~fmask] == 0.0)
@@ -200,7 +208,7 @@ def _coarse_dense(level):
     for q, c, c2, a, b, e in zip(*np.nonzero(st)):
         J = act[q] + np.array([a, b, e]) - 2
         a_mat[ids[tuple(act[q]) + (c,)], ids[tuple(J) + (c2,)]] += st[q, c, c2, a, b, e]
-    return a_mat, ex
+    return a_mat, ex, ids
 
 
 def test_galerkin_levels_are_the_probes(state):
@@ -222,14 +230,98 @@ def test_galerkin_levels_are_the_probes(state):
     r, c = np.nonzero(a_mat)
     A = Sparse(r, c, a_mat[r, c], a_mat.shape[0])
     lvl1 = CoarseLevel(grid.n, grid.real)
-    lvl1.build(solver.act, solver.n_act, fop.slot, fop.stencil, grid.w_face, False, True, True)
+    lvl1.build(fop.level(solver), True, True)
     lvl2 = CoarseLevel(lvl1.n, grid.real)
-    lvl2.build(lvl1.act, lvl1.n_act, lvl1.slot, lvl1.stencil, lvl1.exists, True, True, True)
+    lvl2.build(lvl1.level(), True, True)
     for level in (lvl1, lvl2):
         P, coords, comp, nc = prolongation(coords, comp, True, True)
         A = galerkin(A, P, nc)
-        got, ex = _coarse_dense(level)
+        got, ex, _ = _coarse_dense(level)
         assert ex.sum() == nc and nc >= 12
         assert np.array_equal(np.argwhere(ex)[:, :3] - PAD, coords)
         want = A.dense()
         assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
+
+
+def test_edge_patch_gauss_seidel_on_a_coarse_level(state):
+    """The same sweep on a coarse level's 3 x 125 stencil."""
+    grid, solver, fop, rng = state
+    if any(grid.walls.periodic(d) for d in range(3)):
+        pytest.skip("coarse levels: walls only")
+    from taichi_vp.face_multigrid import CoarseLevel
+    lvl1 = CoarseLevel(grid.n, grid.real)
+    lvl1.build(fop.level(solver), True, True)
+    a_mat, ex, ids = _coarse_dense(lvl1)
+    gs = EdgePatchGS()
+    gs.setup(lvl1.level(), True)
+    b = rng.standard_normal(a_mat.shape[0])
+    x0 = rng.standard_normal(a_mat.shape[0])
+    want = _reference_sweep(a_mat, ids, b, x0, False)
+    want = _reference_sweep(a_mat, ids, b, want, True)
+    bb, xx = (np.zeros(ex.shape) for _ in range(2))
+    bb[ex], xx[ex] = b, x0
+    import taichi as ti
+    b_t, x_t = (ti.Vector.ndarray(3, grid.real, ex.shape[:3]) for _ in range(2))
+    b_t.from_numpy(bb)
+    x_t.from_numpy(xx)
+    gs.sweep(b_t, x_t)
+    gs.sweep(b_t, x_t, reverse=True)
+    got = x_t.to_numpy()
+    assert np.abs(got[ex] - want).max() <= 1e-10 * np.abs(want).max()
+    x_star = np.linalg.solve(a_mat, b)
+    energy = lambda e: float(e @ a_mat @ e)   # noqa: E731
+    assert energy(want - x_star) < 0.5 * energy(x0 - x_star)
+
+
+@pytest.mark.parametrize("coarsest", [40, 150])
+def test_vcycle_is_the_probes(state, coarsest):
+    """The V-cycle of the kernels (Gauss-Seidel patches, rigid corrections, Galerkin
+    levels, a dense coarsest solve) is the probe's numpy V-cycle, whose contraction the
+    probe measured (0.15 on the slump at 26 to 100 cells), and it contracts here too."""
+    grid, solver, fop, rng = state
+    if any(grid.walls.periodic(d) for d in range(3)):
+        with pytest.raises(NotImplementedError):
+            FaceMultigrid(grid)
+        return
+    import os
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "tools"))
+    from _face_multigrid import Hierarchy, Sparse
+
+    a_mat, ids = _dense(grid, solver, fop)
+    fmask = grid.w_face.to_numpy() > 0
+    where = np.argwhere(fmask)
+    r, c = np.nonzero(a_mat)
+    hier = Hierarchy(Sparse(r, c, a_mat[r, c], a_mat.shape[0]), where[:, :3] - PAD,
+                     where[:, 3], nu=2, coarsest=coarsest, smoother="patches-gs",
+                     surface_neumann=True)
+    mg = FaceMultigrid(grid, nu=2, coarsest=coarsest)
+    mg.setup(solver, fop)
+    assert len(mg.levels) == len(hier.levels) >= 2
+    b = rng.standard_normal(a_mat.shape[0])
+    want = hier.vcycle(b)
+    full = np.zeros(fmask.shape)
+    full[fmask] = b
+    solver.tv.from_numpy(full)
+    mg.vcycle(solver.tv, solver.tv2)
+    got = solver.tv2.to_numpy()
+    assert np.abs(got[fmask] - want).max() <= 1e-9 * np.abs(want).max()
+    # V-cycles as an iteration: the error shrinks by at least half a cycle here
+    x = np.zeros_like(b)
+    x_star = np.linalg.solve(a_mat, b)
+    e0 = np.sqrt((x_star) @ a_mat @ x_star)
+    for _ in range(3):
+        full[fmask] = b - a_mat @ x
+        solver.tv.from_numpy(full)
+        mg.vcycle(solver.tv, solver.tv2)
+        x = x + solver.tv2.to_numpy()[fmask]
+    e3 = np.sqrt((x - x_star) @ a_mat @ (x - x_star))
+    assert e3 < 0.5 ** 3 * e0
+
+
+def test_bad_multigrid_options_are_clear_errors(state):
+    grid = state[0]
+    with pytest.raises(ValueError, match="nu"):
+        FaceMultigrid(grid, nu=0)
+    with pytest.raises(ValueError, match="coarsest"):
+        FaceMultigrid(grid, coarsest=0.5)

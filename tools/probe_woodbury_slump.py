@@ -321,10 +321,10 @@ def kernel_levels(so, fop, hier):
     times = []
     for _ in range(5):
         t0 = time.perf_counter()
-        fine = (so.act, so.n_act, fop.slot, fop.stencil, g.w_face, False)
+        fine = fop.level(so)
         for lv in levels:
-            lv.build(*fine, True, serial)
-            fine = (lv.act, lv.n_act, lv.slot, lv.stencil, lv.exists, True)
+            lv.build(fine, True, serial)
+            fine = lv.level()
         times.append(time.perf_counter() - t0)
     worst = 0.0
     for lvl, lv in enumerate(levels, start=1):
@@ -347,14 +347,49 @@ def kernel_levels(so, fop, hier):
           f"probe's {worst:.1e} of the largest diagonal entry", flush=True)
 
 
+def kernel_vcycle(so, fop, hier, fmask, nu, coarsest):
+    """The whole V-cycle by the package's kernels (:class:`taichi_vp.face_vcycle.
+    FaceMultigrid`), checked against the probe's, timed against a product with H, and
+    used in its place from here on."""
+    from taichi_vp.face_vcycle import FaceMultigrid
+    mg = FaceMultigrid(so.grid, nu=nu, coarsest=coarsest)
+    setups = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        mg.setup(so, fop)
+        setups.append(time.perf_counter() - t0)
+    bf, xf = so.tv, so.tv2
+
+    def vcycle(b):
+        full = np.zeros(fmask.shape)
+        full[fmask] = b
+        bf.from_numpy(full)
+        mg.vcycle(bf, xf)
+        return xf.to_numpy()[fmask]
+
+    b = np.random.default_rng(11).standard_normal(hier.levels[0][0].n)
+    want = hier.vcycle(b)
+    err = np.abs(vcycle(b) - want).max() / np.abs(want).max()
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        mg.vcycle(bf, xf)
+        times.append(time.perf_counter() - t0)
+    print(f"    V-cycle kernels: {len(mg.levels)} levels, setup {np.median(setups) * 1e3:.1f} ms "
+          f"(median of 3, the face operator's excluded), a V-cycle "
+          f"{np.median(times) * 1e3:.2f} ms (median of 5), relative difference from the "
+          f"probe's {err:.1e}", flush=True)
+    hier.vcycle = lambda b, lvl=0: vcycle(b)
+
+
 def kernel_smoother(so, fop, hier, fmask):
     """The finest level's Gauss-Seidel sweeps by the package's kernel
     (:class:`taichi_vp.face_smoother.EdgePatchGS`, the same patches in the same order),
     checked against the probe's sweep once and timed against a product with H."""
     from taichi_vp.face_smoother import EdgePatchGS
-    gs = EdgePatchGS(fop)
+    gs = EdgePatchGS()
     t0 = time.perf_counter()
-    gs.setup(so)
+    gs.setup(fop.level(so), bool(so.serial_kernels()))
     setup_s = time.perf_counter() - t0
     bf, xf = so.tv, so.tv2
 
@@ -364,7 +399,7 @@ def kernel_smoother(so, fop, hier, fmask):
         bf.from_numpy(full)
         full[fmask] = x
         xf.from_numpy(full)
-        gs.sweep(so, bf, xf, reverse)
+        gs.sweep(bf, xf, reverse)
         return xf.to_numpy()[fmask]
 
     rng = np.random.default_rng(9)
@@ -374,7 +409,7 @@ def kernel_smoother(so, fop, hier, fmask):
     times = []
     for _ in range(5):
         t0 = time.perf_counter()
-        gs.sweep(so, bf, xf)
+        gs.sweep(bf, xf)
         times.append(time.perf_counter() - t0)
     print(f"    patch Gauss-Seidel kernel: setup {setup_s * 1e3:.1f} ms, a sweep "
           f"{np.median(times) * 1e3:.2f} ms (median of 5), relative difference from the "
@@ -554,6 +589,9 @@ def measure(res, o):
                 kernel_levels(so, fop, hier)
             if smoother == "patches-gs":
                 kernel_smoother(so, fop, hier, fmask)
+                if surface_neumann and interp == "linear" and mass_floor == 0.0 and \
+                        rigid and modes is None and block is None:
+                    kernel_vcycle(so, fop, hier, fmask, nu, coarsest)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if o.work:

@@ -1,0 +1,354 @@
+"""A V-cycle on the face operator, from the kernels of its parts: the velocity solve of
+the saddle preconditioner (docs/performance.md, "Krylov on the saddle system").
+
+``FaceMultigrid.setup(solver, face_operator)`` builds, from the face operator's current
+stencil (:mod:`taichi_vp.face_operator`), the coarse levels (:mod:`taichi_vp.face_multigrid`:
+MAC prolongation, Galerkin products) until a level has at most ``coarsest`` faces, each
+level's edge-patch Gauss-Seidel (:mod:`taichi_vp.face_smoother`), each level's rigid
+motions (three translations, three rotations of its faces, made orthonormal in A's energy:
+B maps them to 0, so only the small mass term holds them, and the interpolation does not
+carry a rotation exactly) and a dense Cholesky factor of the coarsest level.
+``vcycle(b, x)`` then sets ``x = V b`` on the finest level's unknown faces:
+
+    x = 0; nu forward sweeps; rigid correction; coarse correction (restrict the
+    residual, the next level's cycle, prolong); rigid correction; nu backward sweeps
+
+(at the coarsest: the Cholesky solve), the cycle the probe measured
+(``tools/_face_multigrid.py``'s ``Hierarchy`` with ``smoother="patches-gs"``,
+``surface_neumann=True``), whose map it equals to round-off (tests/test_face_operator.py).
+The rigid corrections ``x += Z (Z^T (b - A x))`` and the coarsest solve run in numpy on
+small arrays (six modes; at most ``coarsest`` faces). Walls only, like the coarse levels.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .boundaries import PERIODIC
+from .face_multigrid import CROW, PARENTS, SPAN, CoarseLevel, _parent_dyn
+from .face_operator import FACE_STENCIL, ROW, _neighbour
+from .face_smoother import EdgePatchGS
+from .layout import PAD
+from . import operators as ops
+
+MODES = 6
+
+
+class FaceMultigrid:
+    """The V-cycle's levels; see the module's docstring. nu: Gauss-Seidel sweeps each way
+    (at least 1); coarsest: the most faces of the level solved directly."""
+
+    def __init__(self, grid, nu: int = 2, coarsest: int = 400, rigid: bool = True):
+        if int(nu) != nu or nu < 1:
+            raise ValueError(f"nu must be a whole number >= 1, got {nu!r}")
+        if int(coarsest) != coarsest or coarsest < 1:
+            raise ValueError(f"coarsest must be a whole number >= 1, got {coarsest!r}")
+        if any(grid.walls.periodic(d) for d in range(3)):
+            raise NotImplementedError("the face multigrid along a periodic axis")
+        self.grid = grid
+        self.nu = int(nu)
+        self.coarsest = int(coarsest)
+        self.rigid = bool(rigid)
+        self.coarse = []          # CoarseLevel, finest first (built as needed, then reused)
+        self.work = []            # per coarse level: (b, x, r) face arrays of its storage
+        self.r0 = ti.Vector.ndarray(3, grid.real, grid.storage)
+        self.levels = []          # the Level views of this setup, finest first
+        self.smoothers = []
+        self.modes = []           # per level: (Z as (listed, 18) ndarray) or None
+        self.chol = None
+        self.serial = True
+        self._coef = ti.ndarray(grid.real, MODES)     # Z^T r
+        self._out0 = ti.Vector.ndarray(3, grid.real, grid.storage)
+
+    def setup(self, solver, face_operator) -> None:
+        """The levels from the face operator's current stencil (after its setup)."""
+        self.serial = bool(solver.serial_kernels())
+        self.levels = [face_operator.level(solver)]
+        faces = int((self.grid.w_face.to_numpy() > 0).sum())
+        k = 0
+        n = self.grid.n
+        while faces > self.coarsest:
+            if k == len(self.coarse):
+                lv = CoarseLevel(n, self.grid.real)
+                self.coarse.append(lv)
+                self.work.append(tuple(ti.Vector.ndarray(3, self.grid.real, lv.storage)
+                                       for _ in range(3)))
+            lv = self.coarse[k]
+            lv.build(self.levels[-1], True, self.serial)
+            n = lv.n
+            new = lv.faces()
+            if new >= faces:           # nothing to coarsen any more
+                break
+            faces = new
+            self.levels.append(lv.level())
+            k += 1
+        while len(self.smoothers) < len(self.levels) - 1:
+            self.smoothers.append(EdgePatchGS())
+        for lv, gs in zip(self.levels[:-1], self.smoothers):
+            gs.setup(lv, self.serial)
+        self.modes = [self._rigid_modes(lvl) if self.rigid else None
+                      for lvl in range(len(self.levels) - 1)]
+        self._factor_coarsest()
+
+    # -- the cycle --------------------------------------------------------------------
+    def vcycle(self, b, x) -> None:
+        """x = V b on the finest level's unknown faces (face arrays of the grid; x is
+        overwritten there)."""
+        self._cycle(0, b, x)
+
+    def _arrays(self, lvl):
+        return self.work[lvl - 1] if lvl > 0 else (None, None, self.r0)
+
+    def _cycle(self, lvl, b, x):
+        lv = self.levels[lvl]
+        if lvl == len(self.levels) - 1:
+            self._solve_coarsest(lv, b, x)
+            return
+        _zero_listed(lv.act, lv.n_act, x)
+        gs = self.smoothers[lvl]
+        for _ in range(self.nu):
+            gs.sweep(b, x)
+        r = self._arrays(lvl)[2]
+        self._rigid_correct(lvl, b, x, r)
+        self._residual(lvl, b, x, r)
+        cb, cx, _ = self._arrays(lvl + 1)
+        nxt = self.levels[lvl + 1]
+        coarse = self.coarse[lvl]
+        _zero_listed(nxt.act, nxt.n_act, cb)
+        _restrict(lv.act, lv.n_act, lv.faces, coarse.weights, r, cb, self.serial)
+        self._cycle(lvl + 1, cb, cx)
+        _prolong_add(lv.act, lv.n_act, lv.faces, coarse.weights, cx, x)
+        self._rigid_correct(lvl, b, x, r)
+        for _ in range(self.nu):
+            gs.sweep(b, x, reverse=True)
+
+    def _residual(self, lvl, b, x, r):
+        lv = self.levels[lvl]
+        _residual(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, b, x, r, lv.full,
+                  self.serial)
+
+    def _rigid_correct(self, lvl, b, x, r):
+        """x += Z (Z^T (b - A x)): the exact correction in the level's rigid motions."""
+        Z = self.modes[lvl]
+        if Z is None:
+            return
+        lv = self.levels[lvl]
+        self._residual(lvl, b, x, r)
+        _dots(lv.act, lv.n_act, lv.faces, Z, r, self._coef)
+        _add_modes(lv.act, lv.n_act, lv.faces, Z, self._coef, x, self.serial)
+
+    # -- rigid motions ----------------------------------------------------------------
+    def _rigid_modes(self, lvl):
+        """The level's six rigid motions, A-orthonormal, as a (listed, 18) ndarray (column
+        m of component c at 3 m + c); None if none is left."""
+        lv = self.levels[lvl]
+        act = lv.act.to_numpy()[:lv.n_act]
+        faces = lv.faces.to_numpy()
+        on = faces[act[:, 0], act[:, 1], act[:, 2]] > 0          # (listed, 3)
+        x = np.repeat((act - PAD).astype(float)[:, None, :] + 0.5, 3, 1)
+        for c in range(3):
+            x[:, c, c] -= 0.5
+        x -= x[on].mean(0)
+        Z = np.zeros((len(act), 3, MODES))
+        for c in range(3):
+            Z[:, c, c] = 1.0
+        for a in range(3):                      # rotation about axis a
+            b, c = (a + 1) % 3, (a + 2) % 3
+            Z[:, b, 3 + a] = -x[:, b, c]
+            Z[:, c, 3 + a] = x[:, c, b]
+        Z *= on[:, :, None]
+        shape = faces.shape
+        AZ = np.zeros_like(Z)
+        tmp, out = self._arrays(lvl)[2], self._scratch(lvl)
+        for m in range(MODES):
+            full = np.zeros(shape)
+            full[act[:, 0], act[:, 1], act[:, 2]] = Z[:, :, m]
+            tmp.from_numpy(full)
+            _apply(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, tmp, out, lv.full,
+                   self.serial)
+            AZ[:, :, m] = out.to_numpy()[act[:, 0], act[:, 1], act[:, 2]]
+        G = np.einsum("qcm,qcn->mn", Z, AZ)
+        lam, U = np.linalg.eigh(G)
+        keep = lam > 1e-12 * lam.max()
+        if not keep.any():
+            return None
+        Zk = np.zeros((len(act), 3, MODES))
+        Zk[:, :, :keep.sum()] = Z @ (U[:, keep] / np.sqrt(lam[keep]))
+        nd = ti.ndarray(self.grid.real, (max(len(act), 1), 3 * MODES))
+        flat = np.zeros((max(len(act), 1), 3 * MODES))
+        flat[:len(act)] = Zk.transpose(0, 2, 1).reshape(len(act), 3 * MODES)
+        nd.from_numpy(flat)
+        return nd
+
+    def _scratch(self, lvl):
+        return self._out0 if lvl == 0 else self.work[lvl - 1][1]
+
+    # -- the coarsest level -------------------------------------------------------------
+    def _factor_coarsest(self):
+        lv = self.levels[-1]
+        dense, self._coarsest_mask = level_matrix(lv)
+        self.chol = np.linalg.cholesky(dense)
+
+    def _solve_coarsest(self, lv, b, x):
+        ex = self._coarsest_mask
+        bb = b.to_numpy()[ex]
+        y = np.linalg.solve(self.chol, bb)
+        full = np.zeros(ex.shape)
+        full[ex] = np.linalg.solve(self.chol.T, y)
+        x.from_numpy(full)
+
+
+def level_matrix(lv):
+    """A level's operator as a dense numpy matrix on its unknown faces (in the C order of
+    (i, j, k, c)), and the mask of those faces; for small levels and checks."""
+    act = lv.act.to_numpy()[:lv.n_act]
+    ex = lv.faces.to_numpy() > 0
+    ids = -np.ones(ex.shape, np.int64)
+    ids[ex] = np.arange(ex.sum())
+    st = lv.stencil.to_numpy()[:lv.n_act]
+    if lv.full:
+        st = st.reshape(lv.n_act, 3, 3, SPAN, SPAN, SPAN)
+        q, c, c2, a, b, e = np.nonzero(st)
+        J = act[q] + np.stack([a, b, e], 1) - 2
+        v = st[q, c, c2, a, b, e]
+    else:
+        parts = []
+        for cc, row in enumerate(FACE_STENCIL):
+            for j, (cc2, o) in enumerate(row):
+                qq = np.nonzero(st[:, cc * ROW + j])[0]
+                parts.append((qq, np.full(len(qq), cc), np.full(len(qq), cc2),
+                              act[qq] + np.array(o), st[qq, cc * ROW + j]))
+        q, c, c2, J, v = (np.concatenate(z) for z in zip(*parts))
+        n = np.array(ex.shape[:3]) - 2 * PAD - 1
+        for d in range(3):
+            if lv.walls[2 * d] == PERIODIC:
+                J[:, d] = (J[:, d] - PAD) % n[d] + PAD
+    I = act[q]
+    dense = np.zeros((int(ex.sum()),) * 2)
+    np.add.at(dense, (ids[I[:, 0], I[:, 1], I[:, 2], c], ids[J[:, 0], J[:, 1], J[:, 2], c2]), v)
+    return dense, ex
+
+
+# ---------------------------------------------------------------------------------------
+# kernels
+# ---------------------------------------------------------------------------------------
+@ti.kernel
+def _zero_listed(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray()):
+    for q in range(n):
+        x[act[q]] = ti.Vector([0.0, 0.0, 0.0])
+
+
+@ti.func
+def _times_at(st: ti.template(), q, I, c: ti.template(), x: ti.template(), walls, nn,
+              full: ti.template()):
+    acc = 0.0
+    if ti.static(full):
+        for c2 in ti.static(range(3)):
+            for pos in range(SPAN ** 3):
+                v = st[q, c * CROW + c2 * SPAN ** 3 + pos]
+                if v != 0.0:
+                    J = I + ti.Vector([pos // 25 - 2, (pos // 5) % 5 - 2, pos % 5 - 2])
+                    acc += v * x[J][c2]
+    else:
+        for j in ti.static(range(ROW)):
+            c2, o = ti.static(FACE_STENCIL[c][j])
+            acc += st[q, c * ROW + j] * x[_neighbour(I, o, walls, nn)][c2]
+    return acc
+
+
+@ti.kernel
+def _residual(act: ti.types.ndarray(), n: ti.i32, st: ti.types.ndarray(),
+              faces: ti.types.ndarray(), walls: ops.walls_t, b: ti.types.ndarray(),
+              x: ti.types.ndarray(), r: ti.types.ndarray(), full: ti.template(),
+              serial: ti.template()):
+    """r = b - A x on the level's unknown faces, 0 on its other listed faces."""
+    nn = ops._sizes(faces)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        out = ti.Vector([0.0, 0.0, 0.0])
+        for c in ti.static(range(3)):
+            if faces[I][c] > 0.0:
+                out[c] = b[I][c] - _times_at(st, q, I, c, x, walls, nn, full)
+        r[I] = out
+
+
+@ti.kernel
+def _apply(act: ti.types.ndarray(), n: ti.i32, st: ti.types.ndarray(),
+           faces: ti.types.ndarray(), walls: ops.walls_t, x: ti.types.ndarray(),
+           out: ti.types.ndarray(), full: ti.template(), serial: ti.template()):
+    """out = A x on the level's unknown faces, 0 on its other listed faces."""
+    nn = ops._sizes(faces)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        y = ti.Vector([0.0, 0.0, 0.0])
+        for c in ti.static(range(3)):
+            if faces[I][c] > 0.0:
+                y[c] = _times_at(st, q, I, c, x, walls, nn, full)
+        out[I] = y
+
+
+@ti.kernel
+def _restrict(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
+              wts: ti.types.ndarray(), r: ti.types.ndarray(), rc: ti.types.ndarray(),
+              serial: ti.template()):
+    """rc += P^T r (rc cleared on the coarse list before; atomic adds, in order where
+    ``serial``)."""
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        for c in ti.static(range(3)):
+            if faces[I][c] > 0.0:
+                for k in range(PARENTS):
+                    w = wts[q, c * PARENTS + k]
+                    if w != 0.0:
+                        J, _ = _parent_dyn(I, c, k)
+                        rc[J][c] += w * r[I][c]
+
+
+@ti.kernel
+def _prolong_add(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
+                 wts: ti.types.ndarray(), ec: ti.types.ndarray(), x: ti.types.ndarray()):
+    """x += P ec on the fine level's unknown faces."""
+    for q in range(n):
+        I = act[q]
+        for c in ti.static(range(3)):
+            if faces[I][c] > 0.0:
+                acc = 0.0
+                for k in range(PARENTS):
+                    w = wts[q, c * PARENTS + k]
+                    if w != 0.0:
+                        J, _ = _parent_dyn(I, c, k)
+                        acc += w * ec[J][c]
+                x[I][c] = x[I][c] + acc
+
+
+@ti.kernel
+def _dots(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
+          z: ti.types.ndarray(), r: ti.types.ndarray(), out: ti.types.ndarray()):
+    """out[m] = Z_m . r over the level's unknown faces (one thread: a fixed order)."""
+    for m in range(MODES):
+        out[m] = 0.0
+    ti.loop_config(serialize=True)
+    for q in range(n):
+        I = act[q]
+        for c in ti.static(range(3)):
+            if faces[I][c] > 0.0:
+                for m in range(MODES):
+                    out[m] += z[q, 3 * m + c] * r[I][c]
+
+
+@ti.kernel
+def _add_modes(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
+               z: ti.types.ndarray(), y: ti.types.ndarray(), x: ti.types.ndarray(),
+               serial: ti.template()):
+    """x += Z y on the level's unknown faces."""
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        for c in ti.static(range(3)):
+            if faces[I][c] > 0.0:
+                acc = 0.0
+                for m in range(MODES):
+                    acc += z[q, 3 * m + c] * y[m]
+                x[I][c] = x[I][c] + acc
