@@ -142,13 +142,15 @@ def _dense(grid, solver, fop):
     st = fop.stencil_numpy()
     act = solver.act.to_numpy()[:fop.n]
     n = np.array(grid.n)
+    q, c, c2, a, b, e = np.nonzero(st)
+    I = act[q]
+    J = I + np.stack([a, b, e], 1) - 1
+    for d in range(3):
+        if grid.walls.periodic(d):
+            J[:, d] = (J[:, d] - PAD) % n[d] + PAD
     a_mat = np.zeros((fmask.sum(),) * 2)
-    for q, c, c2, a, b, e in zip(*np.nonzero(st)):
-        J = act[q] + np.array([a, b, e]) - 1
-        for d in range(3):
-            if grid.walls.periodic(d):
-                J[d] = (J[d] - PAD) % n[d] + PAD
-        a_mat[ids[tuple(act[q]) + (c,)], ids[tuple(J) + (c2,)]] += st[q, c, c2, a, b, e]
+    np.add.at(a_mat, (ids[I[:, 0], I[:, 1], I[:, 2], c], ids[J[:, 0], J[:, 1], J[:, 2], c2]),
+              st[q, c, c2, a, b, e])
     return a_mat, ids
 
 
@@ -156,15 +158,14 @@ def _reference_sweep(a_mat, ids, b, x, reverse):
     """Gauss-Seidel over the edge patches in numpy: families sxy, sxz, syz, each edge of
     a family in index order (every storage index); each patch of at least two unknown
     faces (ids >= 0) solved exactly."""
-    act = np.argwhere(np.ones(ids.shape[:3], bool))[:, :3]
-    act = act[np.all((act >= 1) & (act < np.array(ids.shape[:3]) - 1), axis=1)]
+    shape = np.array(ids.shape[:3])
+    idx = np.argwhere(np.ones(tuple(shape), bool))
+    idx = idx[np.all((idx >= 1) & (idx < shape - 1), axis=1)]
     patches = []
     for s in (3, 4, 5):
-        for I in act:
-            f = [ids[tuple(I + np.array(o)) + (c,)] for c, o, _ in STRAIN_STENCIL[s]]
-            f = [i for i in f if i >= 0]
-            if len(f) >= 2:
-                patches.append(f)
+        f = np.stack([ids[tuple((idx + np.array(o)).T) + (c,)] for c, o, _ in STRAIN_STENCIL[s]],
+                     1)
+        patches += [row[row >= 0] for row in f if (row >= 0).sum() >= 2]
     x = x.copy()
     for f in (patches[::-1] if reverse else patches):
         r = b[f] - a_mat[f] @ x
@@ -204,10 +205,12 @@ def _coarse_dense(level):
     ids[ex] = np.arange(ex.sum())
     st = level.stencil_numpy()
     act = level.act.to_numpy()[:level.n_act]
+    q, c, c2, a, b, e = np.nonzero(st)
+    I = act[q]
+    J = I + np.stack([a, b, e], 1) - 2
     a_mat = np.zeros((ex.sum(),) * 2)
-    for q, c, c2, a, b, e in zip(*np.nonzero(st)):
-        J = act[q] + np.array([a, b, e]) - 2
-        a_mat[ids[tuple(act[q]) + (c,)], ids[tuple(J) + (c2,)]] += st[q, c, c2, a, b, e]
+    np.add.at(a_mat, (ids[I[:, 0], I[:, 1], I[:, 2], c], ids[J[:, 0], J[:, 1], J[:, 2], c2]),
+              st[q, c, c2, a, b, e])
     return a_mat, ex, ids
 
 
