@@ -107,9 +107,10 @@ def _patch_inverses(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray()
 
 
 @ti.func
-def _row_times(st: ti.template(), row, c: ti.template(), x: ti.template(), P, walls, nn,
-               full: ti.template()):
-    """(A x) at face P of component c, whose row is listed at ``row``."""
+def row_times(st: ti.template(), row, c: ti.template(), x: ti.template(), P, walls, nn,
+              full: ti.template()):
+    """(A x) at face P of component c, whose row is listed at ``row`` (a coarse level's
+    stencil if ``full``, else the face operator's)."""
     acc = 0.0
     if ti.static(full):
         for c2 in ti.static(range(3)):
@@ -145,7 +146,7 @@ def _sweep(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
                     c, o, _ = ti.static(STRAIN_STENCIL[s][a])
                     P = I + ti.Vector(o)
                     if faces[P][c] > 0.0:
-                        r[a] = b[P][c] - _row_times(st, slot[P], c, x, P, walls, nn, full)
+                        r[a] = b[P][c] - row_times(st, slot[P], c, x, P, walls, nn, full)
                 for a in ti.static(range(4)):
                     c, o, _ = ti.static(STRAIN_STENCIL[s][a])
                     P = I + ti.Vector(o)

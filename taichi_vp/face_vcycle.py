@@ -24,9 +24,9 @@ import numpy as np
 import taichi as ti
 
 from .boundaries import PERIODIC
-from .face_multigrid import CROW, PARENTS, SPAN, CoarseLevel, _parent_dyn
-from .face_operator import FACE_STENCIL, ROW, _neighbour
-from .face_smoother import EdgePatchGS
+from .face_multigrid import PARENTS, SPAN, CoarseLevel, _parent_dyn
+from .face_operator import FACE_STENCIL, ROW
+from .face_smoother import EdgePatchGS, row_times
 from .layout import PAD
 from . import operators as ops
 
@@ -123,8 +123,8 @@ class FaceMultigrid:
 
     def _residual(self, lvl, b, x, r):
         lv = self.levels[lvl]
-        _residual(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, b, x, r, lv.full,
-                  self.serial)
+        _apply(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, b, x, r, lv.full, True,
+               self.serial)
 
     def _rigid_correct(self, lvl, b, x, r):
         """x += Z (Z^T (b - A x)): the exact correction in the level's rigid motions."""
@@ -163,8 +163,8 @@ class FaceMultigrid:
             full = np.zeros(shape)
             full[act[:, 0], act[:, 1], act[:, 2]] = Z[:, :, m]
             tmp.from_numpy(full)
-            _apply(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, tmp, out, lv.full,
-                   self.serial)
+            _apply(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, tmp, tmp, out, lv.full,
+                   False, self.serial)
             AZ[:, :, m] = out.to_numpy()[act[:, 0], act[:, 1], act[:, 2]]
         G = np.einsum("qcm,qcn->mn", Z, AZ)
         lam, U = np.linalg.eigh(G)
@@ -237,46 +237,13 @@ def _zero_listed(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray()):
         x[act[q]] = ti.Vector([0.0, 0.0, 0.0])
 
 
-@ti.func
-def _times_at(st: ti.template(), q, I, c: ti.template(), x: ti.template(), walls, nn,
-              full: ti.template()):
-    acc = 0.0
-    if ti.static(full):
-        for c2 in ti.static(range(3)):
-            for pos in range(SPAN ** 3):
-                v = st[q, c * CROW + c2 * SPAN ** 3 + pos]
-                if v != 0.0:
-                    J = I + ti.Vector([pos // 25 - 2, (pos // 5) % 5 - 2, pos % 5 - 2])
-                    acc += v * x[J][c2]
-    else:
-        for j in ti.static(range(ROW)):
-            c2, o = ti.static(FACE_STENCIL[c][j])
-            acc += st[q, c * ROW + j] * x[_neighbour(I, o, walls, nn)][c2]
-    return acc
-
-
-@ti.kernel
-def _residual(act: ti.types.ndarray(), n: ti.i32, st: ti.types.ndarray(),
-              faces: ti.types.ndarray(), walls: ops.walls_t, b: ti.types.ndarray(),
-              x: ti.types.ndarray(), r: ti.types.ndarray(), full: ti.template(),
-              serial: ti.template()):
-    """r = b - A x on the level's unknown faces, 0 on its other listed faces."""
-    nn = ops._sizes(faces)
-    ti.loop_config(serialize=serial)
-    for q in range(n):
-        I = act[q]
-        out = ti.Vector([0.0, 0.0, 0.0])
-        for c in ti.static(range(3)):
-            if faces[I][c] > 0.0:
-                out[c] = b[I][c] - _times_at(st, q, I, c, x, walls, nn, full)
-        r[I] = out
-
-
 @ti.kernel
 def _apply(act: ti.types.ndarray(), n: ti.i32, st: ti.types.ndarray(),
-           faces: ti.types.ndarray(), walls: ops.walls_t, x: ti.types.ndarray(),
-           out: ti.types.ndarray(), full: ti.template(), serial: ti.template()):
-    """out = A x on the level's unknown faces, 0 on its other listed faces."""
+           faces: ti.types.ndarray(), walls: ops.walls_t, b: ti.types.ndarray(),
+           x: ti.types.ndarray(), out: ti.types.ndarray(), full: ti.template(),
+           residual: ti.template(), serial: ti.template()):
+    """out = b - A x (``residual``) or A x (b not read) on the level's unknown faces, 0 on
+    its other listed faces."""
     nn = ops._sizes(faces)
     ti.loop_config(serialize=serial)
     for q in range(n):
@@ -284,7 +251,9 @@ def _apply(act: ti.types.ndarray(), n: ti.i32, st: ti.types.ndarray(),
         y = ti.Vector([0.0, 0.0, 0.0])
         for c in ti.static(range(3)):
             if faces[I][c] > 0.0:
-                y[c] = _times_at(st, q, I, c, x, walls, nn, full)
+                y[c] = row_times(st, q, c, x, I, walls, nn, full)
+                if ti.static(residual):
+                    y[c] = b[I][c] - y[c]
         out[I] = y
 
 

@@ -258,6 +258,16 @@ def face_matrix(A, fmask):
     return M, R - PAD, where[:, 3], fmask
 
 
+def median_s(fn, reps=5):
+    """The median wall time (s) of ``reps`` calls of fn."""
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
 def kernel_face_matrix(so, sdt, fmask, k, radial, faces):
     """The face operator from :class:`taichi_vp.face_operator.FaceOperator` (the stencil
     kernel; the probe's own Ct when ``mass_floor`` is 0), as a Sparse matrix in the
@@ -265,27 +275,16 @@ def kernel_face_matrix(so, sdt, fmask, k, radial, faces):
     operator)."""
     from taichi_vp.face_operator import FaceOperator
     fop = FaceOperator(so.grid, k=k, radial=radial)
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        fop.setup(so, sdt)
-        times.append(time.perf_counter() - t0)
-    def median_s(fn, reps=20):
-        ts = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t0)
-        return float(np.median(ts))
+    setup_s = median_s(lambda: fop.setup(so, sdt))
 
     # against the Newton matrix's own product, same process, same listed indices
     ws = so.grid.w_stress.to_numpy()
     so.cg.p.from_numpy(np.random.default_rng(7).standard_normal(ws.shape) * (ws > 0))
-    h_s = median_s(lambda: so.hessian_product(so.cg.p, so.cg.hp, sdt, eps=0.0))
+    h_s = median_s(lambda: so.hessian_product(so.cg.p, so.cg.hp, sdt, eps=0.0), 20)
     so.tv.from_numpy(np.random.default_rng(8).standard_normal(fmask.shape) * fmask)
-    a_s = median_s(lambda: fop.apply(so, so.tv, so.tv2))
+    a_s = median_s(lambda: fop.apply(so, so.tv, so.tv2), 20)
     print(f"    a product with H {h_s * 1e3:.2f} ms, with the face stencil {a_s * 1e3:.2f} ms "
-          f"(medians of 20); the stencil's setup {np.median(times) / h_s:.1f} products with H",
+          f"(medians of 20); the stencil's setup {setup_s / h_s:.1f} products with H",
           flush=True)
     st = fop.stencil_numpy()                              # (q, c, c2, a, b, e)
     act = so.act.to_numpy()[:fop.n]
@@ -303,7 +302,7 @@ def kernel_face_matrix(so, sdt, fmask, k, radial, faces):
     rows = ids[I[:, 0], I[:, 1], I[:, 2], c]
     cols = ids[J[:, 0], J[:, 1], J[:, 2], c2]
     assert (rows >= 0).all() and (cols >= 0).all(), "a stencil entry off the active faces"
-    return Sparse(rows, cols, st[q, c, c2, a, b, e], nf), float(np.median(times)), fop
+    return Sparse(rows, cols, st[q, c, c2, a, b, e], nf), setup_s, fop
 
 
 def kernel_levels(so, fop, hier):
@@ -318,14 +317,13 @@ def kernel_levels(so, fop, hier):
     for _ in range(len(hier.levels) - 1):
         levels.append(CoarseLevel(n, g.real))
         n = levels[-1].n
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
+    def build():
         fine = fop.level(so)
         for lv in levels:
             lv.build(fine, True, serial)
             fine = lv.level()
-        times.append(time.perf_counter() - t0)
+
+    build_s = median_s(build)
     worst = 0.0
     for lvl, lv in enumerate(levels, start=1):
         ex = lv.exists.to_numpy() > 0
@@ -343,7 +341,7 @@ def kernel_levels(so, fop, hier):
         assert Ak.n == Ap.n, (lvl, Ak.n, Ap.n)
         worst = max(worst, float(np.abs(Ak @ y - Ap @ y).max() / np.abs(Ap.diag).max()))
     print(f"    Galerkin kernel: levels {[lv.faces() for lv in levels]} faces, "
-          f"{np.median(times) * 1e3:.1f} ms (median of 5), largest difference from the "
+          f"{build_s * 1e3:.1f} ms (median of 5), largest difference from the "
           f"probe's {worst:.1e} of the largest diagonal entry", flush=True)
 
 
@@ -353,11 +351,7 @@ def kernel_vcycle(so, fop, hier, fmask, nu, coarsest):
     used in its place from here on."""
     from taichi_vp.face_vcycle import FaceMultigrid
     mg = FaceMultigrid(so.grid, nu=nu, coarsest=coarsest)
-    setups = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        mg.setup(so, fop)
-        setups.append(time.perf_counter() - t0)
+    setup_s = median_s(lambda: mg.setup(so, fop), 3)
     bf, xf = so.tv, so.tv2
 
     def vcycle(b):
@@ -370,14 +364,10 @@ def kernel_vcycle(so, fop, hier, fmask, nu, coarsest):
     b = np.random.default_rng(11).standard_normal(hier.levels[0][0].n)
     want = hier.vcycle(b)
     err = np.abs(vcycle(b) - want).max() / np.abs(want).max()
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        mg.vcycle(bf, xf)
-        times.append(time.perf_counter() - t0)
-    print(f"    V-cycle kernels: {len(mg.levels)} levels, setup {np.median(setups) * 1e3:.1f} ms "
+    cycle_s = median_s(lambda: mg.vcycle(bf, xf))
+    print(f"    V-cycle kernels: {len(mg.levels)} levels, setup {setup_s * 1e3:.1f} ms "
           f"(median of 3, the face operator's excluded), a V-cycle "
-          f"{np.median(times) * 1e3:.2f} ms (median of 5), relative difference from the "
+          f"{cycle_s * 1e3:.2f} ms (median of 5), relative difference from the "
           f"probe's {err:.1e}", flush=True)
     hier.vcycle = lambda b, lvl=0: vcycle(b)
 
@@ -406,13 +396,9 @@ def kernel_smoother(so, fop, hier, fmask):
     b, x = rng.standard_normal(hier.levels[0][0].n), rng.standard_normal(hier.levels[0][0].n)
     want = hier.patches[0].sweep(b, x, reverse=True)
     err = np.abs(sweep(b, x, True) - want).max() / np.abs(want).max()
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        gs.sweep(bf, xf)
-        times.append(time.perf_counter() - t0)
+    sweep_s = median_s(lambda: gs.sweep(bf, xf))
     print(f"    patch Gauss-Seidel kernel: setup {setup_s * 1e3:.1f} ms, a sweep "
-          f"{np.median(times) * 1e3:.2f} ms (median of 5), relative difference from the "
+          f"{sweep_s * 1e3:.2f} ms (median of 5), relative difference from the "
           f"probe's sweep {err:.1e}", flush=True)
     hier.patches[0].sweep = sweep
 
