@@ -141,9 +141,12 @@ class FaceMultigrid:
         """The level's six rigid motions, A-orthonormal, as a (listed, 18) ndarray (column
         m of component c at 3 m + c); None if none is left."""
         lv = self.levels[lvl]
+        n = max(lv.n_act, 1)
         act = lv.act.to_numpy()[:lv.n_act]
-        faces = lv.faces.to_numpy()
-        on = faces[act[:, 0], act[:, 1], act[:, 2]] > 0          # (listed, 3)
+        zt = ti.ndarray(self.grid.real, (n, 3 * MODES))     # the modes, listed
+        az = ti.ndarray(self.grid.real, (n, 3 * MODES))     # A times them
+        _gather(lv.act, lv.n_act, lv.faces, az, 0)
+        on = az.to_numpy()[:lv.n_act, :3] > 0                   # (listed, 3)
         x = np.repeat((act - PAD).astype(float)[:, None, :] + 0.5, 3, 1)
         for c in range(3):
             x[:, c, c] -= 0.5
@@ -156,16 +159,16 @@ class FaceMultigrid:
             Z[:, b, 3 + a] = -x[:, b, c]
             Z[:, c, 3 + a] = x[:, c, b]
         Z *= on[:, :, None]
-        shape = faces.shape
-        AZ = np.zeros_like(Z)
+        flat = np.zeros((n, 3 * MODES))
+        flat[:len(act)] = Z.transpose(0, 2, 1).reshape(len(act), 3 * MODES)
+        zt.from_numpy(flat)
         tmp, out = self._arrays(lvl)[2], self._scratch(lvl)
         for m in range(MODES):
-            full = np.zeros(shape)
-            full[act[:, 0], act[:, 1], act[:, 2]] = Z[:, :, m]
-            tmp.from_numpy(full)
+            _scatter(lv.act, lv.n_act, zt, m, tmp)
             _apply(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, tmp, tmp, out, lv.full,
                    False, self.serial)
-            AZ[:, :, m] = out.to_numpy()[act[:, 0], act[:, 1], act[:, 2]]
+            _gather(lv.act, lv.n_act, out, az, m)
+        AZ = az.to_numpy()[:lv.n_act].reshape(len(act), MODES, 3).transpose(0, 2, 1)
         G = np.einsum("qcm,qcn->mn", Z, AZ)
         lam, U = np.linalg.eigh(G)
         keep = lam > 1e-12 * lam.max()
@@ -173,11 +176,9 @@ class FaceMultigrid:
             return None
         Zk = np.zeros((len(act), 3, MODES))
         Zk[:, :, :keep.sum()] = Z @ (U[:, keep] / np.sqrt(lam[keep]))
-        nd = ti.ndarray(self.grid.real, (max(len(act), 1), 3 * MODES))
-        flat = np.zeros((max(len(act), 1), 3 * MODES))
         flat[:len(act)] = Zk.transpose(0, 2, 1).reshape(len(act), 3 * MODES)
-        nd.from_numpy(flat)
-        return nd
+        zt.from_numpy(flat)
+        return zt
 
     def _scratch(self, lvl):
         return self._out0 if lvl == 0 else self.work[lvl - 1][1]
@@ -290,6 +291,23 @@ def _prolong_add(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
                         J, _ = _parent_dyn(I, c, k)
                         acc += w * ec[J][c]
                 x[I][c] = x[I][c] + acc
+
+
+@ti.kernel
+def _gather(act: ti.types.ndarray(), n: ti.i32, src: ti.types.ndarray(),
+            dst: ti.types.ndarray(), m: ti.i32):
+    """dst[q, 3 m + c] = src (a face array) at listed index q, component c."""
+    for q in range(n):
+        for c in ti.static(range(3)):
+            dst[q, 3 * m + c] = src[act[q]][c]
+
+
+@ti.kernel
+def _scatter(act: ti.types.ndarray(), n: ti.i32, src: ti.types.ndarray(), m: ti.i32,
+             dst: ti.types.ndarray()):
+    """The face array dst = column m of src (listed, 18) on the listed indices."""
+    for q in range(n):
+        dst[act[q]] = ti.Vector([src[q, 3 * m], src[q, 3 * m + 1], src[q, 3 * m + 2]])
 
 
 @ti.kernel
