@@ -35,17 +35,23 @@ MODES = 6
 
 class FaceMultigrid:
     """The V-cycle's levels; see the module's docstring. nu: Gauss-Seidel sweeps each way
-    (at least 1); coarsest: the most faces of the level solved directly."""
+    on the finest level (at least 1), coarse_nu on the coarse levels (default nu: the
+    probe's cycle); coarsest: the most faces of the level solved directly."""
 
-    def __init__(self, grid, nu: int = 2, coarsest: int = 400, rigid: bool = True):
+    def __init__(self, grid, nu: int = 2, coarsest: int = 400, rigid: bool = True,
+                 coarse_nu: "int | None" = None):
         if int(nu) != nu or nu < 1:
             raise ValueError(f"nu must be a whole number >= 1, got {nu!r}")
+        coarse_nu = nu if coarse_nu is None else coarse_nu
+        if int(coarse_nu) != coarse_nu or coarse_nu < 1:
+            raise ValueError(f"coarse_nu must be a whole number >= 1, got {coarse_nu!r}")
         if int(coarsest) != coarsest or coarsest < 1:
             raise ValueError(f"coarsest must be a whole number >= 1, got {coarsest!r}")
         if any(grid.walls.periodic(d) for d in range(3)):
             raise NotImplementedError("the face multigrid along a periodic axis")
         self.grid = grid
         self.nu = int(nu)
+        self.coarse_nu = int(coarse_nu)
         self.coarsest = int(coarsest)
         self.rigid = bool(rigid)
         self.coarse = []          # CoarseLevel, finest first (built as needed, then reused)
@@ -105,7 +111,8 @@ class FaceMultigrid:
             return
         _zero_listed(lv.act, lv.n_act, x)
         gs = self.smoothers[lvl]
-        for _ in range(self.nu):
+        nu = self.nu if lvl == 0 else self.coarse_nu
+        for _ in range(nu):
             gs.sweep(b, x)
         r = self._arrays(lvl)[2]
         self._rigid_correct(lvl, b, x, r)
@@ -118,7 +125,7 @@ class FaceMultigrid:
         self._cycle(lvl + 1, cb, cx)
         _prolong_add(lv.act, lv.n_act, lv.faces, coarse.weights, cx, x)
         self._rigid_correct(lvl, b, x, r)
-        for _ in range(self.nu):
+        for _ in range(nu):
             gs.sweep(b, x, reverse=True)
 
     def _residual(self, lvl, b, x, r):

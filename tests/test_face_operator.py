@@ -42,7 +42,8 @@ def state(request):
         top = 0.45 + 0.25 * rng.uniform(size=grid.n[:2])[..., None]
         phi = np.maximum.reduce([x[..., 0] - 0.63, x[..., 1] - 0.55, x[..., 2] - top])
         grid.set_phi(phi)
-    solver = vp.StressSolver(grid, vp.bingham(2.0, 30.0), RHO)
+    # viscous number mubar dt / (rho h^2) = 30, as in the slump: A is not mass-dominated
+    solver = vp.StressSolver(grid, vp.bingham(6000.0, 30.0), RHO)
     solver.sigma.from_numpy(random_stress(grid, rng, scale=20.0))
     sdt = DT / RHO
     solver._prepare(sdt)
@@ -328,3 +329,37 @@ def test_bad_multigrid_options_are_clear_errors(state):
         FaceMultigrid(grid, nu=0)
     with pytest.raises(ValueError, match="coarsest"):
         FaceMultigrid(grid, coarsest=0.5)
+    with pytest.raises(ValueError, match="coarse_nu"):
+        FaceMultigrid(grid, coarse_nu=0)
+
+
+def test_vcycle_with_one_coarse_sweep_still_contracts(state):
+    """One sweep each way on the coarse levels (coarse_nu=1, the cheaper cycle): still a
+    contraction of at least one half per cycle."""
+    grid, solver, fop, rng = state
+    if any(grid.walls.periodic(d) for d in range(3)):
+        return
+    a_mat, _ = _dense(grid, solver, fop)
+    fmask = grid.w_face.to_numpy() > 0
+    mg = FaceMultigrid(grid, coarsest=40, coarse_nu=1)
+    mg.setup(solver, fop)
+    assert len(mg.levels) >= 3
+    b = rng.standard_normal(a_mat.shape[0])
+    x, full = np.zeros_like(b), np.zeros(fmask.shape)
+    x_star = np.linalg.solve(a_mat, b)
+    for _ in range(3):
+        full[fmask] = b - a_mat @ x
+        solver.tv.from_numpy(full)
+        mg.vcycle(solver.tv, solver.tv2)
+        x = x + solver.tv2.to_numpy()[fmask]
+    e = x - x_star
+    assert np.sqrt(e @ a_mat @ e) < 0.5 ** 3 * np.sqrt(x_star @ a_mat @ x_star)
+    # and it is another cycle than the default's
+    full[fmask] = b
+    solver.tv.from_numpy(full)
+    mg.vcycle(solver.tv, solver.tv2)
+    one = solver.tv2.to_numpy()[fmask]
+    two = FaceMultigrid(grid, coarsest=40)
+    two.setup(solver, fop)
+    two.vcycle(solver.tv, solver.tv2)
+    assert np.abs(one - solver.tv2.to_numpy()[fmask]).max() > 1e-6 * np.abs(one).max()

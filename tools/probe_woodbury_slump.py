@@ -345,12 +345,12 @@ def kernel_levels(so, fop, hier):
           f"probe's {worst:.1e} of the largest diagonal entry", flush=True)
 
 
-def kernel_vcycle(so, fop, hier, fmask, nu, coarsest):
+def kernel_vcycle(so, fop, hier, fmask, nu, coarsest, coarse_nu=None):
     """The whole V-cycle by the package's kernels (:class:`taichi_vp.face_vcycle.
     FaceMultigrid`), checked against the probe's, timed against a product with H, and
     used in its place from here on."""
     from taichi_vp.face_vcycle import FaceMultigrid
-    mg = FaceMultigrid(so.grid, nu=nu, coarsest=coarsest)
+    mg = FaceMultigrid(so.grid, nu=nu, coarsest=coarsest, coarse_nu=coarse_nu)
     setup_s = median_s(lambda: mg.setup(so, fop), 3)
     bf, xf = so.tv, so.tv2
 
@@ -364,6 +364,8 @@ def kernel_vcycle(so, fop, hier, fmask, nu, coarsest):
     b = np.random.default_rng(11).standard_normal(hier.levels[0][0].n)
     want = hier.vcycle(b)
     err = np.abs(vcycle(b) - want).max() / np.abs(want).max()
+    if coarse_nu is not None and coarse_nu != nu:
+        err = float("nan")            # (another cycle than the probe's: nothing to compare)
     cycle_s = median_s(lambda: mg.vcycle(bf, xf))
     print(f"    V-cycle kernels: {len(mg.levels)} levels, setup {setup_s * 1e3:.1f} ms "
           f"(median of 3, the face operator's excluded), a V-cycle "
@@ -577,7 +579,7 @@ def measure(res, o):
                 kernel_smoother(so, fop, hier, fmask)
                 if surface_neumann and interp == "linear" and mass_floor == 0.0 and \
                         rigid and modes is None and block is None:
-                    kernel_vcycle(so, fop, hier, fmask, nu, coarsest)
+                    kernel_vcycle(so, fop, hier, fmask, nu, coarsest, o.coarse_nu)
         setup_s = time.perf_counter() - t0
         rho = vcycle_rate(A_sp, hier)
         if o.work:
@@ -937,6 +939,9 @@ def main(argv=None):
     ap.add_argument("--kernel-face-operator", action="store_true",
                     help="the face operator from the package's stencil kernel "
                          "(taichi_vp.face_operator), checked against probing and timed")
+    ap.add_argument("--coarse-nu", type=int, default=None,
+                    help="with --kernel-face-operator: the kernel V-cycle's sweeps each way on "
+                         "the coarse levels (default --nu)")
     ap.add_argument("--radial", type=float, default=1.0,
                     help="the share of the potential's radial curvature kept in Ct")
     args = ap.parse_args(argv)
