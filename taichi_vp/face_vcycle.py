@@ -63,6 +63,7 @@ class FaceMultigrid:
         self.chol = None
         self.serial = True
         self._coef = ti.ndarray(grid.real, MODES)     # Z^T r
+        self._modes_nd = []                           # per level: (Z, A Z) listed arrays
         self._out0 = ti.Vector.ndarray(3, grid.real, grid.storage)
 
     def setup(self, solver, face_operator) -> None:
@@ -150,8 +151,7 @@ class FaceMultigrid:
         lv = self.levels[lvl]
         n = max(lv.n_act, 1)
         act = lv.act.to_numpy()[:lv.n_act]
-        zt = ti.ndarray(self.grid.real, (n, 3 * MODES))     # the modes, listed
-        az = ti.ndarray(self.grid.real, (n, 3 * MODES))     # A times them
+        zt, az = self._mode_arrays(lvl, n)     # the modes, listed; A times them
         _gather(lv.act, lv.n_act, lv.faces, az, 0)
         on = az.to_numpy()[:lv.n_act, :3] > 0                   # (listed, 3)
         x = np.repeat((act - PAD).astype(float)[:, None, :] + 0.5, 3, 1)
@@ -166,7 +166,7 @@ class FaceMultigrid:
             Z[:, b, 3 + a] = -x[:, b, c]
             Z[:, c, 3 + a] = x[:, c, b]
         Z *= on[:, :, None]
-        flat = np.zeros((n, 3 * MODES))
+        flat = np.zeros(zt.shape)
         flat[:len(act)] = Z.transpose(0, 2, 1).reshape(len(act), 3 * MODES)
         zt.from_numpy(flat)
         tmp, out = self._arrays(lvl)[2], self._scratch(lvl)
@@ -186,6 +186,17 @@ class FaceMultigrid:
         flat[:len(act)] = Zk.transpose(0, 2, 1).reshape(len(act), 3 * MODES)
         zt.from_numpy(flat)
         return zt
+
+    def _mode_arrays(self, lvl, n):
+        """Level lvl's two (listed, 18) arrays, kept between setups (grown as needed)."""
+        while len(self._modes_nd) <= lvl:
+            self._modes_nd.append(None)
+        pair = self._modes_nd[lvl]
+        if pair is None or pair[0].shape[0] < n:
+            cap = max(64, int(1.25 * n))
+            pair = tuple(ti.ndarray(self.grid.real, (cap, 3 * MODES)) for _ in range(2))
+            self._modes_nd[lvl] = pair
+        return pair
 
     def _scratch(self, lvl):
         return self._out0 if lvl == 0 else self.work[lvl - 1][1]
