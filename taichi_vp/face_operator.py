@@ -143,9 +143,8 @@ class FaceOperator:
     def apply(self, solver, x, out) -> None:
         """out = A x on the listed indices (face arrays; x is read on active faces only,
         out is 0 on the listed inactive faces)."""
-        g = self.grid
-        _stencil_apply(solver.act, self.n, self.stencil, x, g.w_face, g.walls_vec, out,
-                       bool(solver.serial_kernels()))
+        from .face_vcycle import level_product    # (the product every level shares)
+        level_product(self.level(solver), x, out, bool(solver.serial_kernels()))
 
     def level(self, solver) -> Level:
         """This operator as the finest level of a multigrid."""
@@ -383,21 +382,3 @@ def _neighbour(I, o: ti.template(), walls, n):
                 J[d] = (J[d] - PAD + n[d]) % n[d] + PAD
     return J
 
-
-@ti.kernel
-def _stencil_apply(act: ti.types.ndarray(), n: ti.i32, st: ti.types.ndarray(),
-                   x: ti.types.ndarray(), wf: ti.types.ndarray(), walls: ops.walls_t,
-                   out: ti.types.ndarray(), serial: ti.template()):
-    nn = ops._sizes(wf)
-    ti.loop_config(serialize=serial)
-    for q in range(n):
-        I = act[q]
-        r = ti.Vector([0.0, 0.0, 0.0])
-        for c in ti.static(range(3)):
-            if wf[I][c] > 0.0:
-                acc = 0.0
-                for j in ti.static(range(ROW)):
-                    c2, o = ti.static(FACE_STENCIL[c][j])
-                    acc += st[q, c * ROW + j] * x[_neighbour(I, o, walls, nn)][c2]
-                r[c] = acc
-        out[I] = r

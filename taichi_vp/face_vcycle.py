@@ -131,8 +131,7 @@ class FaceMultigrid:
 
     def _residual(self, lvl, b, x, r):
         lv = self.levels[lvl]
-        _apply(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, b, x, r, lv.full, True,
-               self.serial)
+        level_product(lv, x, r, self.serial, b)
 
     def _rigid_correct(self, lvl, b, x, r):
         """x += Z (Z^T (b - A x)): the exact correction in the level's rigid motions."""
@@ -172,8 +171,7 @@ class FaceMultigrid:
         tmp, out = self._arrays(lvl)[2], self._scratch(lvl)
         for m in range(MODES):
             _scatter(lv.act, lv.n_act, zt, m, tmp)
-            _apply(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, tmp, tmp, out, lv.full,
-                   False, self.serial)
+            level_product(lv, tmp, out, self.serial)
             _gather(lv.act, lv.n_act, out, az, m)
         AZ = az.to_numpy()[:lv.n_act].reshape(len(act), MODES, 3).transpose(0, 2, 1)
         G = np.einsum("qcm,qcn->mn", Z, AZ)
@@ -214,6 +212,13 @@ class FaceMultigrid:
         full = np.zeros(ex.shape)
         full[ex] = np.linalg.solve(self.chol.T, y)
         x.from_numpy(full)
+
+
+def level_product(lv, x, out, serial: bool, b=None) -> None:
+    """out = A x, or b - A x if b is given, on a level's unknown faces (0 on its other
+    listed faces; face arrays of the level)."""
+    _apply(lv.act, lv.n_act, lv.stencil, lv.faces, lv.walls, x if b is None else b, x, out,
+           lv.full, b is not None, serial)
 
 
 def level_matrix(lv):
