@@ -7,6 +7,10 @@ one also exposes ``diagonal`` (the array of P^-1), which the CG kernel applies i
 (:mod:`taichi_vp.pcg`); the others set it to None. ``make(name, solver)`` builds one by name.
 
 * ``jacobi``: the diagonal of the Newton matrix.
+* ``saddle``: the block factorization of the saddle system the Newton matrix is the Schur
+  complement of, with a face multigrid on its velocity block; it brings its own Krylov
+  method (flexible GMRES on stresses and velocities, ``solve``), which the Newton driver
+  calls in place of CG (:mod:`taichi_vp.saddle`). Walls only.
 * ``multigrid``: a block preconditioner. The mean normal stress of each cell (the pressure
   direction, ``E q = q (1, 1, 1)/sqrt 3``) gets one geometric multigrid V-cycle on the
   pressure block ``A_p = E^T Hess Phi E = E^T dt B M^-1 B^T E``: the potential has no
@@ -385,7 +389,12 @@ def _block_apply(act: ti.types.ndarray(), n: ti.i32, r: ti.types.ndarray(),
         z[I] = zi
 
 
-PRECONDITIONERS = {"jacobi": Jacobi, "multigrid": Multigrid}
+def _saddle(grid):
+    from .saddle import Saddle        # (it builds on Jacobi: imported when asked for)
+    return Saddle(grid)
+
+
+PRECONDITIONERS = {"jacobi": Jacobi, "multigrid": Multigrid, "saddle": _saddle}
 
 
 def make(name: str, solver):

@@ -79,8 +79,9 @@ class SolverOptions:
     default None: 0.2 for a fluid with a yield stress at tol >= 1e-6, where the kinks of the
     yield surface defeat the superlinear forcing, else 0). It changes the cost, never the
     solution.
-    preconditioner: ``jacobi`` (default) or ``multigrid`` (see :mod:`taichi_vp.precond`);
-    it changes the CG count, never the solution.
+    preconditioner: ``jacobi`` (default), ``multigrid`` or ``saddle`` (see
+    :mod:`taichi_vp.precond`); it changes the CG count (for ``saddle``: GMRES iterations,
+    counted as CG iterations), never the solution.
     on_failure: ``warn``, ``raise`` or ``ignore``."""
 
     tol: float = 1e-9
@@ -520,8 +521,12 @@ class StressSolver:
 
     def _newton_direction(self, sdt, inv_h, atol, max_cg):
         """Preconditioned CG for Hess d = -grad, to |residual| <= atol, on the listed
-        indices. Returns (iterations, ok)."""
+        indices (or the preconditioner's own Krylov method, if it has one: the saddle
+        one's GMRES). Returns (iterations, ok)."""
         self.precond.setup(self)
+        own = getattr(self.precond, "solve", None)
+        if own is not None:
+            return own(self, sdt, atol, max_cg)
         return self.cg.solve(self.act, self.n_act, self.hessian_args(sdt), self.precond,
                              self.grad, self.dirn, atol, max_cg)
 

@@ -1,0 +1,199 @@
+"""The saddle preconditioner (taichi_vp/saddle.py): flexible GMRES on stresses and face
+velocities, preconditioned by the block factorization with the face multigrid.
+
+What must hold: the saddle product's Schur complement is the Newton matrix; the block
+factorization solves its velocity row exactly when the V-cycle is exact; the GMRES
+direction meets the residual the Newton driver asks and is CG's direction; a whole solve
+reaches the same stresses as Jacobi CG in fewer Krylov iterations; bad input is refused."""
+
+import numpy as np
+import pytest
+
+import taichi_vp as vp
+from taichi_vp import saddle as sd
+from taichi_vp.saddle import Saddle
+from taichi_vp.stress_solve import SolverOptions
+
+from taichi_vp import precond as pc
+
+from helpers import random_faces, random_stress
+
+DT = 0.05
+RHO = 1000.0
+
+
+def _block_grid(rng):
+    """Free-slip walls around a block with a ragged top (as in test_face_operator)."""
+    grid = vp.MacGrid((8, 7, 9), 0.1, vp.Walls.make("free_slip"))
+    x = grid.cell_centres()
+    top = 0.45 + 0.25 * rng.uniform(size=grid.n[:2])[..., None]
+    phi = np.maximum.reduce([x[..., 0] - 0.63, x[..., 1] - 0.55, x[..., 2] - top])
+    grid.set_phi(phi)
+    return grid
+
+
+@pytest.fixture(scope="module")
+def state():
+    """A Bingham block (viscous number 30, as in the slump) one loose Newton step into its
+    collapse under gravity, so the Newton coefficients are a real flow's, and the saddle
+    preconditioner set up there; its V-cycle is the coarsest level's exact solve
+    (coarsest above the faces)."""
+    grid, solver = _slump_solver("jacobi", tol=1e-2)
+    info = _gravity_step(grid, solver)
+    assert info.converged and info.newton_iterations >= 1
+    sdt = DT / RHO
+    exact = Saddle(grid, coarsest=100000)
+    exact.prepare(solver, sdt)
+    exact.setup(solver)
+    return grid, solver, exact, sdt, np.random.default_rng(11)
+
+
+def _stress_in(solver, x):
+    a = solver.cg.p
+    a.from_numpy(x)
+    return a
+
+
+def _divergence(grid, solver, s):
+    """B^T s on the faces, by the solver's kernel (ghosts folded), as numpy."""
+    solver._divergence(_stress_in(solver, s), solver.tv)
+    return solver.tv.to_numpy() * (grid.w_face.to_numpy() > 0)
+
+
+def _unknown_stress(grid, rng):
+    ws = grid.w_stress.to_numpy()
+    return rng.standard_normal(ws.shape) * (ws > 0), ws > 0
+
+
+def test_saddle_product_has_the_newton_matrix_as_schur_complement(state):
+    """K [s; D B^T s] = [H s; 0]: the saddle rows are the Newton matrix's."""
+    grid, solver, pre, sdt, rng = state
+    s, smask = _unknown_stress(grid, rng)
+    wf = grid.w_face.to_numpy()
+    fmask = wf > 0
+    u = np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0) * _divergence(grid, solver, s)
+    pre.z_s.from_numpy(s)
+    pre.z_u.from_numpy(u)
+    sd._k_product(solver.act, solver.n_act, pre.z_s, pre.z_u, solver.sigma, solver.coef,
+                  grid.w_stress, grid.w_face, solver.diag_b, pre.b_u, pre.k_s, pre.k_u,
+                  grid.walls_vec, 1.0 / grid.h, sdt, solver.options.proximal, True)
+    top, bottom = pre.k_s.to_numpy(), pre.k_u.to_numpy()
+    out = solver.cg.hp
+    solver.hessian_product(_stress_in(solver, s), out, sdt)
+    hs = out.to_numpy()
+    assert np.abs(hs).max() > 0
+    assert np.abs((top - hs) * smask).max() <= 1e-10 * np.abs(hs).max()
+    assert np.abs(bottom * fmask).max() <= 1e-10 * np.abs(_divergence(grid, solver, s)).max()
+    # and with another velocity the top row changes by B (u' - u): not H any more
+    pre.z_u.from_numpy(u + rng.standard_normal(u.shape) * fmask * np.abs(u).max())
+    sd._k_product(solver.act, solver.n_act, pre.z_s, pre.z_u, solver.sigma, solver.coef,
+                  grid.w_stress, grid.w_face, solver.diag_b, pre.b_u, pre.k_s, pre.k_u,
+                  grid.walls_vec, 1.0 / grid.h, sdt, solver.options.proximal, True)
+    assert np.abs((pre.k_s.to_numpy() - hs) * smask).max() > 1e-3 * np.abs(hs).max()
+
+
+def test_block_factorization_solves_the_velocity_row(state):
+    """With an exact velocity solve, z = P^-1 r meets P's second row,
+    ``B^T z_s - (M/dt) z_u = r_u``, and its first row where Ct is inverted
+    (``z_s = Ct^-1 (r_s - B z_u)``, so ``B^T z_s`` is that of the row)."""
+    grid, solver, pre, sdt, rng = state
+    assert len(pre.mg.levels) == 1          # the exact solve: the coarsest level only
+    s, smask = _unknown_stress(grid, rng)
+    coef = solver.coef.to_numpy()
+    bare = smask[..., 0] & (coef[..., 3] <= 0.0)
+    s[bare, :3] = 0.0                      # (Jacobi there: not P's rows)
+    wf = grid.w_face.to_numpy()
+    fmask = wf > 0
+    r_u = rng.standard_normal(wf.shape) * fmask
+    pre.r_s.from_numpy(s)
+    pre.r_u.from_numpy(r_u)
+    pre._precondition(solver, True, 1.0 / grid.h)
+    z_s, z_u = pre.z_s.to_numpy(), pre.z_u.to_numpy()
+    row2 = _divergence(grid, solver, z_s) - wf / sdt * z_u * fmask
+    assert np.abs(z_u * fmask).max() > 0
+    scale = max(np.abs(r_u).max(), np.abs(_divergence(grid, solver, z_s)).max())
+    assert np.abs((row2 - r_u) * fmask).max() <= 1e-8 * scale
+
+
+def _direction(solver, sdt, atol, name):
+    """The Newton direction at the solver's state by preconditioner ``name``."""
+    solver.precond = pc.make(name, solver)
+    solver.precond.prepare(solver, sdt)
+    solver.dirn.fill(0)
+    its, ok = solver._newton_direction(sdt, 1.0 / solver.grid.h, atol, 5000)
+    return its, ok, solver.dirn.to_numpy()
+
+
+def test_gmres_direction_meets_the_newton_residual_and_is_cgs(state):
+    grid, solver, _, sdt, _ = state
+    grad = solver.grad.to_numpy()
+    smask = grid.w_stress.to_numpy() > 0
+    gnorm = float(np.linalg.norm(grad[smask]))
+    its_j, ok_j, d_j = _direction(solver, sdt, 1e-10 * gnorm, "jacobi")
+    its_s, ok_s, d_s = _direction(solver, sdt, 1e-10 * gnorm, "saddle")
+    assert ok_j and ok_s
+    out = solver.cg.hp
+    solver.hessian_product(_stress_in(solver, d_s), out, sdt)
+    assert np.linalg.norm((out.to_numpy() + grad)[smask]) <= 1e-10 * gnorm
+    assert np.abs(d_s - d_j).max() <= 1e-6 * np.abs(d_j).max()
+    assert its_s < its_j / 10, (its_s, its_j)
+    # a loose tolerance stops early, and the residual then is what was asked
+    its_l, ok_l, d_l = _direction(solver, sdt, 0.3 * gnorm, "saddle")
+    assert ok_l and its_l < its_s
+    solver.hessian_product(_stress_in(solver, d_l), out, sdt)
+    assert np.linalg.norm((out.to_numpy() + grad)[smask]) <= 0.3 * gnorm
+    solver.precond = pc.make("jacobi", solver)
+
+
+def _slump_solver(preconditioner, **kw):
+    """A Bingham block collapsing under gravity on a free-slip floor, one stress solve."""
+    rng = np.random.default_rng(5)
+    grid = _block_grid(rng)
+    kw.setdefault("tol", 1e-7)
+    solver = vp.StressSolver(grid, vp.bingham(6000.0, 30.0), RHO,
+                             SolverOptions(preconditioner=preconditioner, **kw))
+    return grid, solver
+
+
+def _gravity_step(grid, solver):
+    u, v, w = random_faces(grid, np.random.default_rng(2), scale=0.0)
+    solver.set_ustar(u, v, w - 9.81 * DT)
+    return solver.solve(DT)
+
+
+def test_whole_solve_equals_jacobi_in_fewer_krylov_iterations():
+    grid, sj = _slump_solver("jacobi")
+    info_j = _gravity_step(grid, sj)
+    _, ss = _slump_solver("saddle")
+    info_s = _gravity_step(grid, ss)
+    assert info_j.converged and info_s.converged
+    a, b = sj.sigma.to_numpy(), ss.sigma.to_numpy()
+    assert np.abs(a).max() > 1.0                      # a real stress (Pa)
+    assert np.abs(a - b).max() <= 1e-4 * np.abs(a).max()
+    assert info_s.cg_iterations < info_j.cg_iterations / 3, (info_s, info_j)
+    assert ss.precond.setups == info_s.newton_iterations
+
+
+def test_rebuild_reuses_the_hierarchy_and_still_converges():
+    grid, sj = _slump_solver("jacobi")
+    _gravity_step(grid, sj)
+    _, ss = _slump_solver("saddle")
+    ss.precond = Saddle(grid, rebuild=3)
+    info = _gravity_step(grid, ss)
+    assert info.converged
+    assert ss.precond.setups == -(-info.newton_iterations // 3)
+    a = sj.sigma.to_numpy()
+    assert np.abs(a - ss.sigma.to_numpy()).max() <= 1e-4 * np.abs(a).max()
+
+
+def test_bad_input_is_a_clear_error():
+    grid = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip", x="periodic"))
+    with pytest.raises(NotImplementedError, match="periodic"):
+        vp.StressSolver(grid, vp.bingham(6000.0, 30.0), RHO,
+                        SolverOptions(preconditioner="saddle"))
+    walls = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip"))
+    for bad in (dict(restart=0), dict(rebuild=0), dict(restart=2.5)):
+        with pytest.raises(ValueError):
+            Saddle(walls, **bad)
+    with pytest.raises(ValueError, match="preconditioner"):
+        SolverOptions(preconditioner="sadle")
