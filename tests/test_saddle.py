@@ -16,7 +16,7 @@ from taichi_vp.stress_solve import SolverOptions
 
 from taichi_vp import precond as pc
 
-from helpers import random_faces, random_stress
+from helpers import random_faces
 
 DT = 0.05
 RHO = 1000.0
