@@ -222,18 +222,25 @@ def _ct_apply(act: ti.types.ndarray(), n: ti.i32, ct: ti.types.ndarray(),
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
-        r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        for a in ti.static(range(3)):
-            acc = 0.0
-            for b in ti.static(range(3)):
-                acc += ct[q, _SYM[a][b]] * x[I][b]
-            r[a] = acc
-        for s in ti.static(range(3, 6)):
-            r[s] = ct[q, 6 + s - 3] * x[I][s]
-        for s in ti.static(range(6)):
-            if ws[I][s] <= 0.0:
-                r[s] = 0.0
-        out[I] = r
+        out[I] = ct_times(ct, x, ws, q, I)
+
+
+@ti.func
+def ct_times(ct: ti.template(), x: ti.template(), ws: ti.template(), q, I):
+    """(Ct^-1 x) at listed index q (storage index I): six stress values, 0 where no
+    stress unknown lives."""
+    r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for a in ti.static(range(3)):
+        acc = 0.0
+        for b in ti.static(range(3)):
+            acc += ct[q, _SYM[a][b]] * x[I][b]
+        r[a] = acc
+    for s in ti.static(range(3, 6)):
+        r[s] = ct[q, 6 + s - 3] * x[I][s]
+    for s in ti.static(range(6)):
+        if ws[I][s] <= 0.0:
+            r[s] = 0.0
+    return r
 
 
 @ti.func

@@ -7,13 +7,14 @@ MAC prolongation, Galerkin products) until a level has at most ``coarsest`` face
 level's edge-patch Gauss-Seidel (:mod:`taichi_vp.face_smoother`), each level's rigid
 motions (three translations, three rotations of its faces, made orthonormal in A's energy:
 B maps them to 0, so only the small mass term holds them, and the interpolation does not
-carry a rotation exactly) and a dense Cholesky factor of the coarsest level.
+carry a rotation exactly) and the dense inverse of the coarsest level (from its Cholesky
+factor; applied as one product with the listed faces gathered).
 ``vcycle(b, x)`` then sets ``x = V b`` on the finest level's unknown faces:
 
     x = 0; nu forward sweeps; rigid correction; coarse correction (restrict the
     residual, the next level's cycle, prolong); rigid correction; nu backward sweeps
 
-(at the coarsest: the Cholesky solve), the cycle the probe measured
+(at the coarsest: the product with its inverse), the cycle the probe measured
 (``tools/_face_multigrid.py``'s ``Hierarchy`` with ``smoother="patches-gs"``,
 ``surface_neumann=True``), whose map it equals to round-off (tests/test_face_operator.py).
 The rigid corrections ``x += Z (Z^T (b - A x))`` and the coarsest solve run in numpy on
@@ -60,7 +61,7 @@ class FaceMultigrid:
         self.levels = []          # the Level views of this setup, finest first
         self.smoothers = []
         self.modes = []           # per level: (Z as (listed, 18) ndarray) or None
-        self.chol = None
+        self.coarse_inverse = None
         self.serial = True
         self._coef = ti.ndarray(grid.real, MODES)     # Z^T r
         self._modes_nd = []                           # per level: (Z, A Z) listed arrays
@@ -201,17 +202,30 @@ class FaceMultigrid:
 
     # -- the coarsest level -------------------------------------------------------------
     def _factor_coarsest(self):
+        """The coarsest level's inverse (dense, from its Cholesky factor: at most
+        ``coarsest`` faces), and where its unknown faces sit among the level's listed
+        faces (flat positions 3 q + c, in the dense matrix's order)."""
         lv = self.levels[-1]
-        dense, self._coarsest_mask = level_matrix(lv)
-        self.chol = np.linalg.cholesky(dense)
+        dense, ex = level_matrix(lv)
+        li = np.linalg.inv(np.linalg.cholesky(dense))
+        self.coarse_inverse = li.T @ li
+        ids = -np.ones(ex.shape, np.int64)
+        ids[ex] = np.arange(int(ex.sum()))
+        act = lv.act.to_numpy()[:lv.n_act]
+        did = ids[act[:, 0], act[:, 1], act[:, 2]].ravel()      # (listed, 3) -> flat
+        pos = np.nonzero(did >= 0)[0]
+        if len(pos) != len(dense):
+            raise RuntimeError("the coarsest level lists fewer faces than it has")
+        self._coarsest_pos = pos[np.argsort(did[pos])]
 
     def _solve_coarsest(self, lv, b, x):
-        ex = self._coarsest_mask
-        bb = b.to_numpy()[ex]
-        y = np.linalg.solve(self.chol, bb)
-        full = np.zeros(ex.shape)
-        full[ex] = np.linalg.solve(self.chol.T, y)
-        x.from_numpy(full)
+        """x = A^-1 b on the coarsest level's listed faces (0 on the others)."""
+        n = lv.n_act
+        gathered = np.empty((n, 3))
+        _gather_faces(lv.act, n, b, gathered)
+        out = np.zeros(3 * n)
+        out[self._coarsest_pos] = self.coarse_inverse @ gathered.ravel()[self._coarsest_pos]
+        _scatter_faces(lv.act, n, out.reshape(n, 3), x)
 
 
 def level_product(lv, x, out, serial: bool, b=None) -> None:
@@ -362,3 +376,20 @@ def _add_modes(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
                 for m in range(MODES):
                     acc += z[q, 3 * m + c] * y[m]
                 x[I][c] = x[I][c] + acc
+
+
+@ti.kernel
+def _gather_faces(act: ti.types.ndarray(), n: ti.i32, src: ti.types.ndarray(),
+                  out: ti.types.ndarray()):
+    """out[q] = the face array src at listed index q."""
+    for q in range(n):
+        for c in ti.static(range(3)):
+            out[q, c] = src[act[q]][c]
+
+
+@ti.kernel
+def _scatter_faces(act: ti.types.ndarray(), n: ti.i32, src: ti.types.ndarray(),
+                   dst: ti.types.ndarray()):
+    """The face array dst at listed index q = src[q]."""
+    for q in range(n):
+        dst[act[q]] = ti.Vector([src[q, 0], src[q, 1], src[q, 2]])

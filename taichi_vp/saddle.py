@@ -36,9 +36,10 @@ import numpy as np
 import taichi as ti
 
 from . import operators as ops
-from .face_operator import DIAG, ROW, FaceOperator
+from .face_operator import DIAG, ROW, FaceOperator, ct_times
 from .face_vcycle import FaceMultigrid
 from .precond import Jacobi
+from .reductions import sum_listed
 
 COLUMNS = 9        # a listed index's compact entries: six stresses, three faces
 
@@ -56,10 +57,10 @@ class Saddle:
     name = "saddle"
 
     def __init__(self, grid, k: float = 0.1, radial: float = 1.0, nu: int = 2,
-                 coarse_nu: "int | None" = None, coarsest: int = 400, restart: int = 40,
+                 coarse_nu: "int | None" = 1, coarsest: int = 400, restart: int = 40,
                  rebuild: int = 1):
         if any(grid.walls.periodic(d) for d in range(3)):
-            raise NotImplementedError(
+            raise ValueError(
                 "the saddle preconditioner needs walls on every axis (its face multigrid "
                 "does not wrap around a periodic axis); use preconditioner='jacobi'")
         if int(restart) != restart or restart < 1:
@@ -81,9 +82,6 @@ class Saddle:
         for a in (self.r_s, self.t_s, self.z_s, self.k_s, self.r_u, self.b_u, self.z_u,
                   self.k_u):
             a.fill(0)
-        self.capacity = 0
-        self.packed = None       # (capacity, COLUMNS): a vector to scatter or gathered
-        self.packed2 = None
         self.sdt = None
         self.built = 0           # Newton directions since the hierarchy was built
         self.setups = 0          # hierarchies built (for tests and benchmarks)
@@ -114,95 +112,56 @@ class Saddle:
         """solver.dirn = s with ``|-grad - H s| <= atol`` (H with the proximal term), by
         flexible GMRES on the saddle system from 0; returns (iterations, ok)."""
         n = int(solver.n_act)
-        self._reserve(n)
         serial = bool(solver.serial_kernels())
         g = self.grid
         inv_h = 1.0 / g.h
         eps = solver.options.proximal
-        # weights: the inverse diagonals of H (the Jacobi one) and of A, on the unknowns
-        _gather(solver.act, n, self.jacobi.diagonal, self.z_u, self.packed)
-        pinv = self.packed.to_numpy()[:n, :6]
-        diag_a = self.face.stencil.to_numpy()[:n][:, [c * ROW + DIAG[c] for c in range(3)]]
-        _mask(solver.act, n, g.w_stress, g.w_face, self.packed)
-        mask = self.packed.to_numpy()[:n] > 0.0
-        wt = np.zeros((n, COLUMNS))
-        wt[:, :6] = pinv
-        wt[:, 6:] = np.where(mask[:, 6:] & (diag_a > 0.0),
-                             1.0 / np.where(diag_a > 0.0, diag_a, 1.0), 0.0)
-        # a weight of 0 would hide an unknown's residual: those get the mean weight
+        act, ws, wf, walls = solver.act, g.w_stress, g.w_face, g.walls_vec
+        # per unknown: the weight (the inverse diagonals of H and of A), 1, the right-hand
+        # side -grad; 0 elsewhere
+        setup = np.zeros((n, 3, COLUMNS))
+        _weights(act, n, self.jacobi.diagonal, self.face.stencil, solver.grad, ws, wf, setup)
+        rhs = setup[:, 2].ravel()
+        # a weight of 0 (an unknown without a diagonal) would hide its residual: the mean
         for cols in (slice(0, 6), slice(6, 9)):
-            blk = wt[:, cols]
-            m = mask[:, cols]
+            blk, m = setup[:, 0, cols], setup[:, 1, cols] > 0.0
             good = m & (blk > 0.0)
             blk[m & ~good] = blk[good].mean() if good.any() else 1.0
-            blk[~m] = 0.0
-        wt = wt.ravel()
-        unknown = mask.ravel().astype(float)
-        _gather(solver.act, n, solver.grad, self.z_u, self.packed)
-        rhs = np.zeros((n, COLUMNS))
-        rhs[:, :6] = -self.packed.to_numpy()[:n, :6]
-        rhs = rhs.ravel()
+        wt = setup[:, 0].ravel()
+        part, part2 = solver.cg.part, solver.cg.part2
 
         def precondition_and_multiply(v):
-            """(P^-1 v, K P^-1 v), compact."""
-            self.packed.from_numpy(_padded(v, self.capacity))
-            _scatter(solver.act, n, self.packed, self.r_s, self.r_u)
-            self._precondition(solver, serial, inv_h)
-            _k_product(solver.act, n, self.z_s, self.z_u, solver.sigma, solver.coef,
-                       g.w_stress, g.w_face, solver.diag_b, self.b_u, self.k_s, self.k_u,
-                       g.walls_vec, inv_h, sdt, eps, serial)
-            _gather(solver.act, n, self.z_s, self.z_u, self.packed)
-            _gather(solver.act, n, self.k_s, self.k_u, self.packed2)
-            return (self.packed.to_numpy()[:n].ravel() * unknown,
-                    self.packed2.to_numpy()[:n].ravel() * unknown)
+            return self.precondition_and_multiply(solver, sdt, v)
 
         def stress_residual(x):
             """|-grad - H s| for the stress part s of x."""
-            self._put_stress(solver, n, x)
-            solver.hessian_product(self.t_s, self.k_s, sdt)
-            _gather(solver.act, n, self.k_s, self.z_u, self.packed)
-            hs = self.packed.to_numpy()[:n, :6].ravel()
-            return float(np.linalg.norm(rhs.reshape(n, COLUMNS)[:, :6].ravel() - hs))
+            return _stress_residual(act, n, x.reshape(n, COLUMNS), self.t_s, solver.grad,
+                                    solver.sigma, solver.coef, ws, wf, solver.diag_b,
+                                    solver.tv, solver.tv2, self.k_s, part, part2, walls,
+                                    inv_h, sdt, eps, serial) ** 0.5
 
         x, its, ok = fgmres(precondition_and_multiply, rhs, wt, stress_residual, atol,
                             max_its, self.restart)
-        self._put_stress(solver, n, x)
-        _copy_listed(solver.act, n, self.t_s, solver.dirn)
+        _put_stress(act, n, x.reshape(n, COLUMNS), solver.dirn)
         return its, ok
 
-    def _precondition(self, solver, serial, inv_h):
-        """(z_s, z_u) = P^-1 (r_s, r_u), the block factorization (module docstring)."""
+    def precondition_and_multiply(self, solver, sdt: float, v):
+        """(z, K z) with z = P^-1 v, for a compact v (the listed indices' six stresses and
+        three faces, flat), compact: two kernels around the V-cycle."""
         g = self.grid
-        act, n = solver.act, int(solver.n_act)
-        self.face.apply_ct_inverse(solver, self.r_s, self.t_s)
-        _divergence_minus(act, n, self.t_s, g.w_stress, g.w_face, self.r_u, self.b_u,
-                          g.walls_vec, inv_h, serial)
+        n = int(solver.n_act)
+        serial = bool(solver.serial_kernels())
+        inv_h = 1.0 / g.h
+        ws, wf, walls = g.w_stress, g.w_face, g.walls_vec
+        _first_half(solver.act, n, np.ascontiguousarray(v).reshape(n, COLUMNS), self.r_s,
+                    self.r_u, self.face.ct, self.t_s, ws, wf, self.b_u, walls, inv_h, serial)
         self.mg.vcycle(self.b_u, self.z_u)
-        _strain_minus(act, n, self.z_u, self.r_s, g.w_stress, self.k_s, g.walls_vec, inv_h,
-                      serial)
-        self.face.apply_ct_inverse(solver, self.k_s, self.z_s)
-        _jacobi_where_bare(act, n, self.face.ct, self.jacobi.diagonal, solver.coef,
-                           g.w_stress, self.r_s, self.z_s, serial)
-
-    def _put_stress(self, solver, n, x):
-        """t_s = the stress part of the compact x (0 off the list)."""
-        full = np.zeros((self.capacity, COLUMNS))
-        full[:n, :6] = x.reshape(n, COLUMNS)[:, :6]
-        self.packed.from_numpy(full)
-        _scatter(solver.act, n, self.packed, self.t_s, self.b_u)
-
-    def _reserve(self, n):
-        if n > self.capacity:
-            self.capacity = max(64, int(1.25 * n))
-            R = self.grid.real
-            self.packed = ti.ndarray(R, (self.capacity, COLUMNS))
-            self.packed2 = ti.ndarray(R, (self.capacity, COLUMNS))
-
-
-def _padded(v, capacity):
-    out = np.zeros((capacity, COLUMNS))
-    out[:len(v) // COLUMNS] = v.reshape(-1, COLUMNS)
-    return out
+        z, kz = np.empty((n, COLUMNS)), np.empty((n, COLUMNS))
+        _second_half(solver.act, n, self.z_u, self.r_s, self.face.ct, self.jacobi.diagonal,
+                     solver.coef, ws, wf, solver.sigma, solver.diag_b, self.z_s, self.k_s,
+                     self.k_u, self.b_u, z, kz, walls, inv_h, sdt, solver.options.proximal,
+                     serial)
+        return z.ravel(), kz.ravel()
 
 
 def fgmres(op, b, wt, residual, atol, max_its, restart):
@@ -259,64 +218,114 @@ def _combine(vectors, y):
 
 
 # ---------------------------------------------------------------------------------------
-# kernels
+# kernels (compact vectors are numpy arrays (n, COLUMNS), read and written in place)
 # ---------------------------------------------------------------------------------------
 @ti.kernel
-def _gather(act: ti.types.ndarray(), n: ti.i32, s: ti.types.ndarray(), u: ti.types.ndarray(),
-            out: ti.types.ndarray()):
-    """out[q] = (the stress array s, the face array u) at listed index q."""
+def _weights(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
+             stencil: ti.types.ndarray(), grad: ti.types.ndarray(), ws: ti.types.ndarray(),
+             wf: ti.types.ndarray(), out: ti.types.ndarray()):
+    """out[q] = (the weights: H's inverse diagonal, A's; 1 on the unknowns; -grad), each
+    on the six stresses and three faces of listed index q, 0 off the unknowns."""
     for q in range(n):
         I = act[q]
         for c in ti.static(range(6)):
-            out[q, c] = s[I][c]
+            on = ws[I][c] > 0.0
+            out[q, 0, c] = ti.select(on, pinv[I][c], 0.0)
+            out[q, 1, c] = ti.select(on, 1.0, 0.0)
+            out[q, 2, c] = ti.select(on, -grad[I][c], 0.0)
         for c in ti.static(range(3)):
-            out[q, 6 + c] = u[I][c]
+            d = stencil[q, c * ROW + DIAG[c]]
+            on = wf[I][c] > 0.0
+            out[q, 0, 6 + c] = ti.select(on and d > 0.0, 1.0 / d, 0.0)
+            out[q, 1, 6 + c] = ti.select(on, 1.0, 0.0)
+            out[q, 2, 6 + c] = 0.0
 
 
 @ti.kernel
-def _mask(act: ti.types.ndarray(), n: ti.i32, ws: ti.types.ndarray(), wf: ti.types.ndarray(),
-          out: ti.types.ndarray()):
-    """out[q] = 1 on the unknowns of listed index q (W_s > 0, W_f > 0), else 0."""
+def _first_half(act: ti.types.ndarray(), n: ti.i32, v: ti.types.ndarray(),
+                r_s: ti.types.ndarray(), r_u: ti.types.ndarray(), ct: ti.types.ndarray(),
+                t_s: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.types.ndarray(),
+                b_u: ti.types.ndarray(), walls: ops.walls_t, inv_h: float,
+                serial: ti.template()):
+    """(r_s, r_u) = v; b_u = B^T Ct^-1 r_s - r_u on the active faces (the V-cycle's
+    right-hand side)."""
+    ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
         for c in ti.static(range(6)):
-            out[q, c] = ti.select(ws[I][c] > 0.0, 1.0, 0.0)
+            r_s[I][c] = v[q, c]
         for c in ti.static(range(3)):
-            out[q, 6 + c] = ti.select(wf[I][c] > 0.0, 1.0, 0.0)
-
-
-@ti.kernel
-def _scatter(act: ti.types.ndarray(), n: ti.i32, src: ti.types.ndarray(),
-             s: ti.types.ndarray(), u: ti.types.ndarray()):
-    """(s, u) at listed index q = src[q] (off the list they keep what they held)."""
+            r_u[I][c] = v[q, 6 + c]
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        t_s[act[q]] = ct_times(ct, r_s, ws, q, act[q])
+    ops.divergence_listed_stages(act, n, t_s, ws, b_u, walls, inv_h, serial)
+    ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
-        for c in ti.static(range(6)):
-            s[I][c] = src[q, c]
+        r = ti.Vector([0.0, 0.0, 0.0])
         for c in ti.static(range(3)):
-            u[I][c] = src[q, 6 + c]
+            if wf[I][c] > 0.0:
+                r[c] = b_u[I][c] - r_u[I][c]
+        b_u[I] = r
 
 
 @ti.kernel
-def _copy_listed(act: ti.types.ndarray(), n: ti.i32, src: ti.types.ndarray(),
-                 dst: ti.types.ndarray()):
-    for q in range(n):
-        dst[act[q]] = src[act[q]]
-
-
-@ti.kernel
-def _k_product(act: ti.types.ndarray(), n: ti.i32, ys: ti.types.ndarray(),
-               yu: ti.types.ndarray(), sig: ti.types.ndarray(), coef: ti.types.ndarray(),
-               ws: ti.types.ndarray(), wf: ti.types.ndarray(), diag_b: ti.types.ndarray(),
-               q: ti.types.ndarray(), out_s: ti.types.ndarray(), out_u: ti.types.ndarray(),
-               walls: ops.walls_t, inv_h: float, sdt: float, eps: float,
-               serial: ti.template()):
-    """(out_s, out_u) = K (ys, yu): ``C ys + B yu`` (C with the proximal term) and
-    ``B^T ys - (W_f / sdt) yu``, on the listed indices (the stages of
-    :func:`taichi_vp.operators.hessian_stages`, with yu in place of ``D B^T ys``)."""
-    ops.divergence_listed_stages(act, n, ys, ws, q, walls, inv_h, serial)
+def _second_half(act: ti.types.ndarray(), n: ti.i32, z_u: ti.types.ndarray(),
+                 r_s: ti.types.ndarray(), ct: ti.types.ndarray(), pinv: ti.types.ndarray(),
+                 coef: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.types.ndarray(),
+                 sig: ti.types.ndarray(), diag_b: ti.types.ndarray(),
+                 z_s: ti.types.ndarray(), k_s: ti.types.ndarray(), k_u: ti.types.ndarray(),
+                 q_u: ti.types.ndarray(), z: ti.types.ndarray(), kz: ti.types.ndarray(),
+                 walls: ops.walls_t, inv_h: float, sdt: float, eps: float,
+                 serial: ti.template()):
+    """z_s = Ct^-1 (r_s - B z_u) (Jacobi where Ct has no inverse), then
+    (k_s, k_u) = K (z_s, z_u), and both gathered into the compact z and kz."""
     for d in ti.static(range(3)):
-        ops._fill_face_ghosts_axis(yu, walls, d, serial)
+        ops._fill_face_ghosts_axis(z_u, walls, d, serial)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        k_s[I] = r_s[I] - ops._strain_potential_at(z_u, r_s, r_s, r_s, ws, r_s, I, inv_h,
+                                                   0.0, ops.MODE_STRAIN)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        y = ct_times(ct, k_s, ws, q, I)
+        if ws[I][0] > 0.0 and coef[I][3] <= 0.0:      # a listed cell without curvature
+            for c in ti.static(range(3)):
+                y[c] = pinv[I][c] * r_s[I][c]
+        for c in ti.static(range(3, 6)):               # an edge without curvature
+            if ws[I][c] > 0.0 and ct[q, 6 + c - 3] == 0.0:
+                y[c] = pinv[I][c] * r_s[I][c]
+        z_s[I] = y
+    _k_stages(act, n, z_s, z_u, sig, coef, ws, wf, diag_b, q_u, k_s, k_u, walls, inv_h, sdt,
+              eps, serial, False)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        for c in ti.static(range(6)):
+            z[q, c] = z_s[I][c]
+            kz[q, c] = k_s[I][c]
+        for c in ti.static(range(3)):
+            z[q, 6 + c] = ti.select(wf[I][c] > 0.0, z_u[I][c], 0.0)
+            kz[q, 6 + c] = k_u[I][c]
+
+
+@ti.func
+def _k_stages(act: ti.template(), n, ys: ti.template(), yu: ti.template(), sig: ti.template(),
+              coef: ti.template(), ws: ti.template(), wf: ti.template(),
+              diag_b: ti.template(), q: ti.template(), out_s: ti.template(),
+              out_u: ti.template(), walls, inv_h, sdt, eps, serial: ti.template(),
+              fill: ti.template()):
+    """(out_s, out_u) = K (ys, yu): ``C ys + B yu`` (C with the proximal term) and
+    ``B^T ys - (W_f / sdt) yu``, on the listed indices, as stages of a kernel (those of
+    :func:`taichi_vp.operators.hessian_stages`, with yu in place of ``D B^T ys``).
+    fill: fill yu's ghosts first (else they must be filled)."""
+    ops.divergence_listed_stages(act, n, ys, ws, q, walls, inv_h, serial)
+    if ti.static(fill):
+        for d in ti.static(range(3)):
+            ops._fill_face_ghosts_axis(yu, walls, d, serial)
     ti.loop_config(serialize=serial)
     for k in range(n):
         I = act[k]
@@ -339,50 +348,50 @@ def _k_product(act: ti.types.ndarray(), n: ti.i32, ys: ti.types.ndarray(),
 
 
 @ti.kernel
-def _divergence_minus(act: ti.types.ndarray(), n: ti.i32, t: ti.types.ndarray(),
-                      ws: ti.types.ndarray(), wf: ti.types.ndarray(),
-                      r_u: ti.types.ndarray(), out: ti.types.ndarray(), walls: ops.walls_t,
-                      inv_h: float, serial: ti.template()):
-    """out = B^T t - r_u on the active faces of the listed indices (0 on the others)."""
-    ops.divergence_listed_stages(act, n, t, ws, out, walls, inv_h, serial)
-    ti.loop_config(serialize=serial)
-    for k in range(n):
-        I = act[k]
-        r = ti.Vector([0.0, 0.0, 0.0])
-        for c in ti.static(range(3)):
-            if wf[I][c] > 0.0:
-                r[c] = out[I][c] - r_u[I][c]
-        out[I] = r
+def _k_product(act: ti.types.ndarray(), n: ti.i32, ys: ti.types.ndarray(),
+               yu: ti.types.ndarray(), sig: ti.types.ndarray(), coef: ti.types.ndarray(),
+               ws: ti.types.ndarray(), wf: ti.types.ndarray(), diag_b: ti.types.ndarray(),
+               q: ti.types.ndarray(), out_s: ti.types.ndarray(), out_u: ti.types.ndarray(),
+               walls: ops.walls_t, inv_h: float, sdt: float, eps: float,
+               serial: ti.template()):
+    """:func:`_k_stages` as one kernel (for checks)."""
+    _k_stages(act, n, ys, yu, sig, coef, ws, wf, diag_b, q, out_s, out_u, walls, inv_h, sdt,
+              eps, serial, True)
 
 
 @ti.kernel
-def _strain_minus(act: ti.types.ndarray(), n: ti.i32, u: ti.types.ndarray(),
-                  r_s: ti.types.ndarray(), ws: ti.types.ndarray(), out: ti.types.ndarray(),
-                  walls: ops.walls_t, inv_h: float, serial: ti.template()):
-    """out = r_s - B u on the listed indices (u's ghosts filled first)."""
-    for d in ti.static(range(3)):
-        ops._fill_face_ghosts_axis(u, walls, d, serial)
-    ti.loop_config(serialize=serial)
-    for k in range(n):
-        I = act[k]
-        out[I] = r_s[I] - ops._strain_potential_at(u, r_s, r_s, r_s, ws, r_s, I, inv_h, 0.0,
-                                                   ops.MODE_STRAIN)
-
-
-@ti.kernel
-def _jacobi_where_bare(act: ti.types.ndarray(), n: ti.i32, ct: ti.types.ndarray(),
-                       pinv: ti.types.ndarray(), coef: ti.types.ndarray(),
-                       ws: ti.types.ndarray(), r: ti.types.ndarray(), z: ti.types.ndarray(),
-                       serial: ti.template()):
-    """z = pinv r at the stress unknowns where Ct has no inverse: the normal stresses of a
-    listed cell without curvature, a shear stress whose edge has none."""
+def _stress_residual(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
+                     s: ti.types.ndarray(), grad: ti.types.ndarray(), sig: ti.types.ndarray(),
+                     coef: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.types.ndarray(),
+                     diag_b: ti.types.ndarray(), tv: ti.types.ndarray(),
+                     tv2: ti.types.ndarray(), out: ti.types.ndarray(),
+                     part: ti.types.ndarray(), part2: ti.types.ndarray(), walls: ops.walls_t,
+                     inv_h: float, sdt: float, eps: float, serial: ti.template()) -> float:
+    """|-grad - H s|^2 for s the stress part of the compact x (summed in a fixed order)."""
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
-        if ws[I][0] > 0.0 and coef[I][3] <= 0.0:
-            for s in ti.static(range(3)):
-                if ws[I][s] > 0.0:
-                    z[I][s] = pinv[I][s] * r[I][s]
-        for s in ti.static(range(3, 6)):
-            if ws[I][s] > 0.0 and ct[q, 6 + s - 3] == 0.0:
-                z[I][s] = pinv[I][s] * r[I][s]
+        for c in ti.static(range(6)):
+            s[I][c] = x[q, c]
+    ops.hessian_stages(act, n, s, sig, coef, ws, wf, diag_b, tv, tv2, out, part, part2,
+                       walls, inv_h, sdt, eps, False, serial)
+    ti.loop_config(serialize=serial)
+    for q in range(n):
+        I = act[q]
+        r = -grad[I] - out[I]
+        acc = 0.0
+        for c in ti.static(range(6)):
+            if ws[I][c] > 0.0:
+                acc += r[c] * r[c]
+        part[q] = acc
+    return sum_listed(part, part2, n, serial)
+
+
+@ti.kernel
+def _put_stress(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
+                out: ti.types.ndarray()):
+    """out = the stress part of the compact x on the listed indices."""
+    for q in range(n):
+        I = act[q]
+        for c in ti.static(range(6)):
+            out[I][c] = x[q, c]

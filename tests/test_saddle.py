@@ -105,10 +105,13 @@ def test_block_factorization_solves_the_velocity_row(state):
     wf = grid.w_face.to_numpy()
     fmask = wf > 0
     r_u = rng.standard_normal(wf.shape) * fmask
-    pre.r_s.from_numpy(s)
-    pre.r_u.from_numpy(r_u)
-    pre._precondition(solver, True, 1.0 / grid.h)
-    z_s, z_u = pre.z_s.to_numpy(), pre.z_u.to_numpy()
+    n = solver.n_act
+    at = tuple(solver.act.to_numpy()[:n].T)
+    v = np.concatenate([s[at], r_u[at]], axis=1)
+    z, kz = pre.precondition_and_multiply(solver, sdt, v.ravel())
+    z = z.reshape(n, 9)
+    z_s, z_u = np.zeros(s.shape), np.zeros(r_u.shape)
+    z_s[at], z_u[at] = z[:, :6], z[:, 6:]
     row2 = _divergence(grid, solver, z_s) - wf / sdt * z_u * fmask
     assert np.abs(z_u * fmask).max() > 0
     scale = max(np.abs(r_u).max(), np.abs(_divergence(grid, solver, z_s)).max())
@@ -188,7 +191,7 @@ def test_rebuild_reuses_the_hierarchy_and_still_converges():
 
 def test_bad_input_is_a_clear_error():
     grid = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip", x="periodic"))
-    with pytest.raises(NotImplementedError, match="periodic"):
+    with pytest.raises(ValueError, match="periodic"):
         vp.StressSolver(grid, vp.bingham(6000.0, 30.0), RHO,
                         SolverOptions(preconditioner="saddle"))
     walls = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip"))
