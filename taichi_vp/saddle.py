@@ -51,25 +51,27 @@ class Saddle:
 
     k, radial: Ct's pressure curvature and radial share (FaceOperator); nu, coarse_nu,
     coarsest: the V-cycle's (FaceMultigrid); restart: GMRES iterations between restarts;
-    rebuild: Newton directions a hierarchy serves (1: rebuilt for every one; more reuse
-    an older Newton matrix's face operator and levels, which flexible GMRES allows)."""
+    cg_first: Jacobi CG iterations tried first (0: none). A Newton system that CG solves
+    within them costs no hierarchy; one it does not goes on by GMRES from CG's residual
+    (the hierarchy is built only then), so an easy direction costs what Jacobi's does and a
+    hard one at most ``cg_first`` CG iterations more than the saddle's."""
 
     name = "saddle"
 
     def __init__(self, grid, k: float = 0.1, radial: float = 1.0, nu: int = 2,
                  coarse_nu: "int | None" = 1, coarsest: int = 400, restart: int = 40,
-                 rebuild: int = 1):
+                 cg_first: int = 0):
         if any(grid.walls.periodic(d) for d in range(3)):
             raise ValueError(
                 "the saddle preconditioner needs walls on every axis (its face multigrid "
                 "does not wrap around a periodic axis); use preconditioner='jacobi'")
         if int(restart) != restart or restart < 1:
             raise ValueError(f"restart must be a whole number >= 1, got {restart!r}")
-        if int(rebuild) != rebuild or rebuild < 1:
-            raise ValueError(f"rebuild must be a whole number >= 1, got {rebuild!r}")
+        if int(cg_first) != cg_first or cg_first < 0:
+            raise ValueError(f"cg_first must be a whole number >= 0, got {cg_first!r}")
         self.grid = grid
         self.restart = int(restart)
-        self.rebuild = int(rebuild)
+        self.cg_first = int(cg_first)
         self.diagonal = None
         self.jacobi = Jacobi(grid)
         self.face = FaceOperator(grid, k, radial)
@@ -83,25 +85,24 @@ class Saddle:
                   self.k_u):
             a.fill(0)
         self.sdt = None
-        self.built = 0           # Newton directions since the hierarchy was built
         self.setups = 0          # hierarchies built (for tests and benchmarks)
+        self.gmres_iterations = 0
 
     # -- the preconditioners' interface -------------------------------------------------
     def prepare(self, solver, sdt: float) -> None:
-        """Once per solve: dt/rho, and a new hierarchy at the first direction (the
-        fluid moved since the last solve)."""
+        """Once per solve: dt/rho."""
         self.sdt = float(sdt)
-        self.built = 0
 
     def setup(self, solver) -> None:
-        """The Jacobi diagonal always; Ct^-1, the face operator and its levels for the
-        first direction of a solve and then every ``rebuild`` directions."""
+        """The Jacobi diagonal (the hierarchy is built in :meth:`solve`, when GMRES runs)."""
         self.jacobi.setup(solver)
-        if self.built % self.rebuild == 0:
-            self.face.setup(solver, self.sdt)
-            self.mg.setup(solver, self.face)
-            self.setups += 1
-        self.built += 1
+
+    def build(self, solver) -> None:
+        """Ct^-1, the face operator and the V-cycle's levels at the solver's current
+        coefficients (after :meth:`prepare`)."""
+        self.face.setup(solver, self.sdt)
+        self.mg.setup(solver, self.face)
+        self.setups += 1
 
     def apply(self, r, z) -> None:
         """z = D^-1 r, Jacobi's (the solver's fallback direction)."""
@@ -109,18 +110,28 @@ class Saddle:
 
     # -- GMRES ----------------------------------------------------------------------------
     def solve(self, solver, sdt: float, atol: float, max_its: int):
-        """solver.dirn = s with ``|-grad - H s| <= atol`` (H with the proximal term), by
-        flexible GMRES on the saddle system from 0; returns (iterations, ok)."""
+        """solver.dirn = s with ``|-grad - H s| <= atol`` (H with the proximal term):
+        ``cg_first`` Jacobi CG iterations, then (if they did not reach atol) flexible GMRES
+        on the saddle system for the rest; returns (iterations of both, ok)."""
         n = int(solver.n_act)
+        its, source, sign = 0, solver.grad, -1.0
+        if self.cg_first:
+            its, ok = solver.cg.solve(solver.act, n, solver.hessian_args(sdt), self.jacobi,
+                                      solver.grad, solver.dirn, atol,
+                                      min(self.cg_first, max_its))
+            if its < self.cg_first or its >= max_its:
+                return its, ok          # converged (or broke down, or out of iterations)
+            source, sign = solver.cg.r, 1.0       # CG's residual -grad - H d
+        self.build(solver)
         serial = bool(solver.serial_kernels())
         g = self.grid
         inv_h = 1.0 / g.h
         eps = solver.options.proximal
         act, ws, wf, walls = solver.act, g.w_stress, g.w_face, g.walls_vec
         # per unknown: the weight (the inverse diagonals of H and of A), 1, the right-hand
-        # side -grad; 0 elsewhere
+        # side (-grad, or CG's residual); 0 elsewhere
         setup = np.zeros((n, 3, COLUMNS))
-        _weights(act, n, self.jacobi.diagonal, self.face.stencil, solver.grad, ws, wf, setup)
+        _weights(act, n, self.jacobi.diagonal, self.face.stencil, source, sign, ws, wf, setup)
         rhs = setup[:, 2].ravel()
         # a weight of 0 (an unknown without a diagonal) would hide its residual: the mean
         for cols in (slice(0, 6), slice(6, 9)):
@@ -134,16 +145,17 @@ class Saddle:
             return self.precondition_and_multiply(solver, sdt, v)
 
         def stress_residual(x):
-            """|-grad - H s| for the stress part s of x."""
-            return _stress_residual(act, n, x.reshape(n, COLUMNS), self.t_s, solver.grad,
+            """|rhs - H s| for the stress part s of x."""
+            return _stress_residual(act, n, x.reshape(n, COLUMNS), self.t_s, source, sign,
                                     solver.sigma, solver.coef, ws, wf, solver.diag_b,
                                     solver.tv, solver.tv2, self.k_s, part, part2, walls,
                                     inv_h, sdt, eps, serial) ** 0.5
 
-        x, its, ok = fgmres(precondition_and_multiply, rhs, wt, stress_residual, atol,
-                            max_its, self.restart)
-        _put_stress(act, n, x.reshape(n, COLUMNS), solver.dirn)
-        return its, ok
+        x, its_g, ok = fgmres(precondition_and_multiply, rhs, wt, stress_residual, atol,
+                              max_its - its, self.restart)
+        self.gmres_iterations += its_g
+        _put_stress(act, n, x.reshape(n, COLUMNS), solver.dirn, its > 0)
+        return its + its_g, ok
 
     def precondition_and_multiply(self, solver, sdt: float, v):
         """(z, K z) with z = P^-1 v, for a compact v (the listed indices' six stresses and
@@ -222,17 +234,18 @@ def _combine(vectors, y):
 # ---------------------------------------------------------------------------------------
 @ti.kernel
 def _weights(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
-             stencil: ti.types.ndarray(), grad: ti.types.ndarray(), ws: ti.types.ndarray(),
-             wf: ti.types.ndarray(), out: ti.types.ndarray()):
-    """out[q] = (the weights: H's inverse diagonal, A's; 1 on the unknowns; -grad), each
-    on the six stresses and three faces of listed index q, 0 off the unknowns."""
+             stencil: ti.types.ndarray(), b: ti.types.ndarray(), sign: float,
+             ws: ti.types.ndarray(), wf: ti.types.ndarray(), out: ti.types.ndarray()):
+    """out[q] = (the weights: H's inverse diagonal, A's; 1 on the unknowns; the right-hand
+    side sign b), each on the six stresses and three faces of listed index q, 0 off the
+    unknowns."""
     for q in range(n):
         I = act[q]
         for c in ti.static(range(6)):
             on = ws[I][c] > 0.0
             out[q, 0, c] = ti.select(on, pinv[I][c], 0.0)
             out[q, 1, c] = ti.select(on, 1.0, 0.0)
-            out[q, 2, c] = ti.select(on, -grad[I][c], 0.0)
+            out[q, 2, c] = ti.select(on, sign * b[I][c], 0.0)
         for c in ti.static(range(3)):
             d = stencil[q, c * ROW + DIAG[c]]
             on = wf[I][c] > 0.0
@@ -361,13 +374,14 @@ def _k_product(act: ti.types.ndarray(), n: ti.i32, ys: ti.types.ndarray(),
 
 @ti.kernel
 def _stress_residual(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
-                     s: ti.types.ndarray(), grad: ti.types.ndarray(), sig: ti.types.ndarray(),
+                     s: ti.types.ndarray(), b: ti.types.ndarray(), sign: float,
+                     sig: ti.types.ndarray(),
                      coef: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.types.ndarray(),
                      diag_b: ti.types.ndarray(), tv: ti.types.ndarray(),
                      tv2: ti.types.ndarray(), out: ti.types.ndarray(),
                      part: ti.types.ndarray(), part2: ti.types.ndarray(), walls: ops.walls_t,
                      inv_h: float, sdt: float, eps: float, serial: ti.template()) -> float:
-    """|-grad - H s|^2 for s the stress part of the compact x (summed in a fixed order)."""
+    """|sign b - H s|^2 for s the stress part of the compact x (summed in a fixed order)."""
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
@@ -378,7 +392,7 @@ def _stress_residual(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
-        r = -grad[I] - out[I]
+        r = sign * b[I] - out[I]
         acc = 0.0
         for c in ti.static(range(6)):
             if ws[I][c] > 0.0:
@@ -389,9 +403,12 @@ def _stress_residual(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
 
 @ti.kernel
 def _put_stress(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
-                out: ti.types.ndarray()):
-    """out = the stress part of the compact x on the listed indices."""
+                out: ti.types.ndarray(), add: ti.template()):
+    """out = (or, if ``add``, +=) the stress part of the compact x on the listed indices."""
     for q in range(n):
         I = act[q]
         for c in ti.static(range(6)):
-            out[I][c] = x[q, c]
+            if ti.static(add):
+                out[I][c] += x[q, c]
+            else:
+                out[I][c] = x[q, c]

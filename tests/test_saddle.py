@@ -45,6 +45,7 @@ def state():
     exact = Saddle(grid, coarsest=100000)
     exact.prepare(solver, sdt)
     exact.setup(solver)
+    exact.build(solver)
     return grid, solver, exact, sdt, np.random.default_rng(11)
 
 
@@ -112,6 +113,14 @@ def test_block_factorization_solves_the_velocity_row(state):
     z = z.reshape(n, 9)
     z_s, z_u = np.zeros(s.shape), np.zeros(r_u.shape)
     z_s[at], z_u[at] = z[:, :6], z[:, 6:]
+    # the fused kernel's K z is the saddle product of z
+    pre.z_s.from_numpy(z_s)
+    pre.z_u.from_numpy(z_u)
+    sd._k_product(solver.act, n, pre.z_s, pre.z_u, solver.sigma, solver.coef, grid.w_stress,
+                  grid.w_face, solver.diag_b, pre.b_u, pre.k_s, pre.k_u, grid.walls_vec,
+                  1.0 / grid.h, sdt, solver.options.proximal, True)
+    want = np.concatenate([pre.k_s.to_numpy()[at], pre.k_u.to_numpy()[at]], axis=1)
+    assert np.abs(kz.reshape(n, 9) - want).max() <= 1e-12 * np.abs(want).max()
     row2 = _divergence(grid, solver, z_s) - wf / sdt * z_u * fmask
     assert np.abs(z_u * fmask).max() > 0
     scale = max(np.abs(r_u).max(), np.abs(_divergence(grid, solver, z_s)).max())
@@ -177,16 +186,27 @@ def test_whole_solve_equals_jacobi_in_fewer_krylov_iterations():
     assert ss.precond.setups == info_s.newton_iterations
 
 
-def test_rebuild_reuses_the_hierarchy_and_still_converges():
+def test_cg_first_is_jacobi_when_cg_suffices_and_gmres_finishes_when_not():
     grid, sj = _slump_solver("jacobi")
-    _gravity_step(grid, sj)
-    _, ss = _slump_solver("saddle")
-    ss.precond = Saddle(grid, rebuild=3)
-    info = _gravity_step(grid, ss)
-    assert info.converged
-    assert ss.precond.setups == -(-info.newton_iterations // 3)
+    info_j = _gravity_step(grid, sj)
     a = sj.sigma.to_numpy()
-    assert np.abs(a - ss.sigma.to_numpy()).max() <= 1e-4 * np.abs(a).max()
+    # CG's budget above what every direction needs: Jacobi's solve, no hierarchy built
+    _, big = _slump_solver("saddle")
+    big.precond = Saddle(grid, cg_first=5000)
+    info_b = _gravity_step(grid, big)
+    assert big.precond.setups == 0
+    assert (info_b.newton_iterations, info_b.cg_iterations) == \
+        (info_j.newton_iterations, info_j.cg_iterations)
+    assert np.array_equal(big.sigma.to_numpy(), a)
+    # a budget too small for the hard directions: GMRES goes on from CG's residual
+    _, small = _slump_solver("saddle")
+    small.precond = Saddle(grid, cg_first=10)
+    info_s = _gravity_step(grid, small)
+    assert info_s.converged
+    assert 1 <= small.precond.setups <= info_s.newton_iterations
+    assert small.precond.gmres_iterations > 0
+    assert np.abs(a - small.sigma.to_numpy()).max() <= 1e-4 * np.abs(a).max()
+    assert info_s.cg_iterations < info_j.cg_iterations / 2, (info_s, info_j)
 
 
 def test_bad_input_is_a_clear_error():
@@ -195,7 +215,7 @@ def test_bad_input_is_a_clear_error():
         vp.StressSolver(grid, vp.bingham(6000.0, 30.0), RHO,
                         SolverOptions(preconditioner="saddle"))
     walls = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip"))
-    for bad in (dict(restart=0), dict(rebuild=0), dict(restart=2.5)):
+    for bad in (dict(restart=0), dict(cg_first=-1), dict(restart=2.5)):
         with pytest.raises(ValueError):
             Saddle(walls, **bad)
     with pytest.raises(ValueError, match="preconditioner"):
