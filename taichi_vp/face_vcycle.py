@@ -117,8 +117,8 @@ class FaceMultigrid:
         for _ in range(nu):
             gs.sweep(b, x)
         r = self._arrays(lvl)[2]
-        self._rigid_correct(lvl, b, x, r)
-        self._residual(lvl, b, x, r)
+        if not self._rigid_correct(lvl, b, x, r, keep_residual=True):
+            self._residual(lvl, b, x, r)
         cb, cx, _ = self._arrays(lvl + 1)
         nxt = self.levels[lvl + 1]
         coarse = self.coarse[lvl]
@@ -134,56 +134,64 @@ class FaceMultigrid:
         lv = self.levels[lvl]
         level_product(lv, x, r, self.serial, b)
 
-    def _rigid_correct(self, lvl, b, x, r):
-        """x += Z (Z^T (b - A x)): the exact correction in the level's rigid motions."""
+    def _rigid_correct(self, lvl, b, x, r, keep_residual=False):
+        """x += Z (Z^T (b - A x)): the exact correction in the level's rigid motions (r
+        holds b - A x before it). keep_residual: also r -= (A Z) (Z^T r), so r is the
+        residual after it (without another product). Returns whether it corrected."""
         Z = self.modes[lvl]
         if Z is None:
-            return
+            return False
         lv = self.levels[lvl]
         self._residual(lvl, b, x, r)
         _dots(lv.act, lv.n_act, lv.faces, Z, r, self._coef)
-        _add_modes(lv.act, lv.n_act, lv.faces, Z, self._coef, x, self.serial)
+        _add_modes(lv.act, lv.n_act, lv.faces, Z, self._coef, x, self.serial, 1.0)
+        if keep_residual:
+            _add_modes(lv.act, lv.n_act, lv.faces, self._modes_nd[lvl][1], self._coef, r,
+                       self.serial, -1.0)
+        return True
 
     # -- rigid motions ----------------------------------------------------------------
     def _rigid_modes(self, lvl):
         """The level's six rigid motions, A-orthonormal, as a (listed, 18) ndarray (column
-        m of component c at 3 m + c); None if none is left."""
+        m of component c at 3 m + c); None if none is left. (The listed arrays go to and
+        from numpy through kernels that read and write numpy in place.)"""
         lv = self.levels[lvl]
         n = max(lv.n_act, 1)
-        act = lv.act.to_numpy()[:lv.n_act]
-        zt, az = self._mode_arrays(lvl, n)     # the modes, listed; A times them
-        _gather(lv.act, lv.n_act, lv.faces, az, 0)
-        on = az.to_numpy()[:lv.n_act, :3] > 0                   # (listed, 3)
-        x = np.repeat((act - PAD).astype(float)[:, None, :] + 0.5, 3, 1)
+        zt, _ = self._mode_arrays(lvl, n)     # the modes, listed
+        where = np.zeros((lv.n_act, 6))
+        _positions(lv.act, lv.n_act, lv.faces, where)
+        act, on = where[:, :3], where[:, 3:] > 0.0                # (listed, 3) each
+        x = np.repeat((act - PAD)[:, None, :] + 0.5, 3, 1)
         for c in range(3):
             x[:, c, c] -= 0.5
         x -= x[on].mean(0)
-        Z = np.zeros((len(act), 3, MODES))
+        Z = np.zeros((lv.n_act, MODES, 3))                         # [q, mode, component]
         for c in range(3):
             Z[:, c, c] = 1.0
         for a in range(3):                      # rotation about axis a
             b, c = (a + 1) % 3, (a + 2) % 3
-            Z[:, b, 3 + a] = -x[:, b, c]
-            Z[:, c, 3 + a] = x[:, c, b]
-        Z *= on[:, :, None]
-        flat = np.zeros(zt.shape)
-        flat[:len(act)] = Z.transpose(0, 2, 1).reshape(len(act), 3 * MODES)
-        zt.from_numpy(flat)
+            Z[:, 3 + a, b] = -x[:, b, c]
+            Z[:, 3 + a, c] = x[:, c, b]
+        Z *= on[:, None, :]
+        _copy_rows(Z.reshape(lv.n_act, 3 * MODES), zt, lv.n_act)
         tmp, out = self._arrays(lvl)[2], self._scratch(lvl)
+        AZ = np.zeros((lv.n_act, 3 * MODES))
         for m in range(MODES):
             _scatter(lv.act, lv.n_act, zt, m, tmp)
             level_product(lv, tmp, out, self.serial)
-            _gather(lv.act, lv.n_act, out, az, m)
-        AZ = az.to_numpy()[:lv.n_act].reshape(len(act), MODES, 3).transpose(0, 2, 1)
-        G = np.einsum("qcm,qcn->mn", Z, AZ)
+            _gather(lv.act, lv.n_act, out, AZ, m)
+        G = np.tensordot(Z, AZ.reshape(lv.n_act, MODES, 3), axes=([0, 2], [0, 2]))
         lam, U = np.linalg.eigh(G)
         keep = lam > 1e-12 * lam.max()
         if not keep.any():
             return None
-        Zk = np.zeros((len(act), 3, MODES))
-        Zk[:, :, :keep.sum()] = Z @ (U[:, keep] / np.sqrt(lam[keep]))
-        flat[:len(act)] = Zk.transpose(0, 2, 1).reshape(len(act), 3 * MODES)
-        zt.from_numpy(flat)
+        Zk = np.zeros((lv.n_act, MODES, 3))
+        Zk[:, :keep.sum()] = np.einsum("qmc,mk->qkc", Z, U[:, keep] / np.sqrt(lam[keep]))
+        _copy_rows(Zk.reshape(lv.n_act, 3 * MODES), zt, lv.n_act)
+        AZk = np.einsum("qmc,mk->qkc", AZ.reshape(lv.n_act, MODES, 3),
+                        U[:, keep] / np.sqrt(lam[keep]))
+        AZk = np.concatenate([AZk, np.zeros((lv.n_act, MODES - AZk.shape[1], 3))], axis=1)
+        _copy_rows(AZk.reshape(lv.n_act, 3 * MODES), self._modes_nd[lvl][1], lv.n_act)
         return zt
 
     def _mode_arrays(self, lvl, n):
@@ -365,8 +373,8 @@ def _dots(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
 @ti.kernel
 def _add_modes(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
                z: ti.types.ndarray(), y: ti.types.ndarray(), x: ti.types.ndarray(),
-               serial: ti.template()):
-    """x += Z y on the level's unknown faces."""
+               serial: ti.template(), sign: float):
+    """x += sign Z y on the level's unknown faces."""
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
@@ -375,7 +383,7 @@ def _add_modes(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
                 acc = 0.0
                 for m in range(MODES):
                     acc += z[q, 3 * m + c] * y[m]
-                x[I][c] = x[I][c] + acc
+                x[I][c] = x[I][c] + sign * acc
 
 
 @ti.kernel
@@ -393,3 +401,20 @@ def _scatter_faces(act: ti.types.ndarray(), n: ti.i32, src: ti.types.ndarray(),
     """The face array dst at listed index q = src[q]."""
     for q in range(n):
         dst[act[q]] = ti.Vector([src[q, 0], src[q, 1], src[q, 2]])
+
+
+@ti.kernel
+def _positions(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
+               out: ti.types.ndarray()):
+    """out[q] = (listed index q's storage index, 1 on its unknown faces)."""
+    for q in range(n):
+        for d in ti.static(range(3)):
+            out[q, d] = ti.cast(act[q][d], ti.f64)
+            out[q, 3 + d] = ti.select(faces[act[q]][d] > 0.0, 1.0, 0.0)
+
+
+@ti.kernel
+def _copy_rows(src: ti.types.ndarray(), dst: ti.types.ndarray(), n: ti.i32):
+    """dst[:n] = src (2-D arrays of one width)."""
+    for q, j in ti.ndrange(n, src.shape[1]):
+        dst[q, j] = src[q, j]
