@@ -9,7 +9,9 @@ offline cache (a short run of each compiles first), and reports the ratio of the
 Part 2 runs the Bingham slump (and, with ``--sphere``, the Newtonian falling sphere) at
 several resolutions to a short time in this process, with each preconditioner asked for
 (``--precond jacobi multigrid``), and fits how CG iterations per Newton step grow with the
-number of fluid cells.
+number of fluid cells (Krylov iterations: GMRES for ``saddle``). Part 3
+(``--precond-runs jacobi saddle``) runs the slump of this tree at ``--res`` to ``--t-end``
+with each preconditioner named, alternating fresh processes.
 """
 
 import argparse
@@ -31,9 +33,11 @@ def _git(*args, cwd=ROOT):
                           check=True).stdout.strip()
 
 
-def run_in(tree, res, t_end, fluid="bingham"):
-    """The slump from ``tree`` (its scenes/ and taichi_vp/), a fresh process."""
-    return run_scene("slump_test.py", fluid, res, t_end, root=tree)
+def run_in(tree, res, t_end, fluid="bingham", precond=None):
+    """The slump from ``tree`` (its scenes/ and taichi_vp/), a fresh process; precond: the
+    scene script's --preconditioner (None: its default)."""
+    extra = () if precond is None else ("--preconditioner", precond)
+    return run_scene("slump_test.py", fluid, res, t_end, extra=extra, root=tree)
 
 
 def part1(baseline, res, t_end, repeats):
@@ -105,6 +109,10 @@ def main(argv=None):
     ap.add_argument("--skip-part1", action="store_true")
     ap.add_argument("--skip-part2", action="store_true")
     ap.add_argument("--precond", nargs="+", default=["jacobi"])
+    ap.add_argument("--precond-runs", nargs="+", default=None, metavar="NAME",
+                    help="part 3: whole runs of this tree (--res, --t-end) with each of "
+                         "these preconditioners, alternating fresh processes, --repeats "
+                         "of each")
     ap.add_argument("--sphere", action="store_true", help="also the Newtonian sphere")
     ap.add_argument("--sphere-t", type=float, default=0.3)
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "performance.md"))
@@ -164,6 +172,29 @@ def main(argv=None):
                              f"{r['wall']:.1f} | {r['solve']:.1f} |")
             lines += ["", f"Fitted exponent of CG / Newton against fluid cells: "
                       f"**{slope:.2f}**.", ""]
+    if args.precond_runs:
+        print("part 3: whole runs per preconditioner", flush=True)
+        for pre in args.precond_runs:                    # compile outside the timings
+            run_in(ROOT, 12, 0.05, precond=pre)
+        runs = {pre: [] for pre in args.precond_runs}
+        for _ in range(args.repeats):
+            for pre in args.precond_runs:
+                s = run_in(ROOT, args.res, args.t_end, precond=pre)
+                runs[pre].append(s)
+                print(f"  {pre}: {s['wall_time_s']:.1f} s", flush=True)
+        lines += [f"## Bingham slump, {args.res}^3, to {args.t_end} s, per preconditioner", "",
+                  "| preconditioner | wall time (s) | process CPU / wall | steps | Newton | "
+                  "Krylov | Krylov / Newton | slump (mm) | spread (mm) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for pre, rs in runs.items():
+            for s in rs:
+                lines.append(
+                    f"| {pre} | {s['wall_time_s']:.1f} | "
+                    f"{s['process_cpu_s'] / s['process_wall_s']:.2f} | {s['steps']} | "
+                    f"{s['newton_iterations_total']} | {s['cg_iterations_total']} | "
+                    f"{s['cg_iterations_total'] / max(1, s['newton_iterations_total']):.1f} | "
+                    f"{s['slump_mm']:.1f} | {s['spread_mm']:.1f} |")
+        lines += [""]
     lines += [f"The tool took {time.time() - t0:.0f} s.", ""]
     text = "\n".join(lines)
     print(text)

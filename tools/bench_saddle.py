@@ -1,0 +1,110 @@
+"""The saddle preconditioner's options against Jacobi on the paper's Bingham slump.
+
+    python tools/bench_saddle.py --res 50 --t-end 0.1 --repeats 2 \
+        --variant jacobi --variant saddle --variant saddle:coarse_nu=2 \
+        --variant saddle:cg_first=60
+
+Each variant is ``jacobi``, ``multigrid`` or ``saddle`` with ``name=value`` options of
+:class:`taichi_vp.saddle.Saddle` after a colon (comma-separated). All run in this process
+(kernels compiled by a short run of each first), interleaved ``--repeats`` times; the table
+gives the stress solve's time (median), Newton and Krylov iterations (CG or GMRES, with
+CG's in ``cg_first``) and the hierarchies built. Timings compare within one run only: this
+VM's speed varies from one process to the next.
+"""
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def parse_variant(text):
+    name, _, opts = text.partition(":")
+    kw = {}
+    for item in filter(None, opts.split(",")):
+        k, _, v = item.partition("=")
+        kw[k] = int(v) if v.lstrip("-").isdigit() else float(v)
+    if kw and name != "saddle":
+        raise SystemExit(f"options are for the saddle preconditioner only: {text!r}")
+    return name, kw
+
+
+def run(res, t_end, name, kw):
+    """The slump to t_end with preconditioner ``name`` (Saddle options kw): (stress solve
+    time, Newton, Krylov, hierarchies built)."""
+    import taichi_vp as vp
+    from taichi_vp import precond as pc
+    from taichi_vp.saddle import Saddle
+    from taichi_vp.scenes import slump_test
+    from taichi_vp.simulation import scene_solver
+
+    made = []
+
+    def factory(grid):
+        made.append(Saddle(grid, **kw))
+        return made[-1]
+
+    keep = pc.PRECONDITIONERS["saddle"]
+    pc.PRECONDITIONERS["saddle"] = factory
+    try:
+        sim = vp.Simulation(slump_test.build("bingham", res, t_end, t_end,
+                                             solver=scene_solver(preconditioner=name)))
+        newton = krylov = 0
+        while sim.t < t_end - 1e-12:
+            st = sim.step()
+            newton += st.newton
+            krylov += st.cg
+    finally:
+        pc.PRECONDITIONERS["saddle"] = keep
+    return (sim.totals.time["stress_solve"], newton, krylov,
+            sum(p.setups for p in made))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--res", type=int, default=50)
+    ap.add_argument("--t-end", type=float, default=0.1)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--variant", action="append", default=None,
+                    help="jacobi, multigrid or saddle[:name=value,...] (repeatable)")
+    ap.add_argument("--out", default=None, help="markdown file to write the table to")
+    args = ap.parse_args(argv)
+    variants = [parse_variant(v) for v in (args.variant or ["jacobi", "saddle"])]
+    import taichi_vp as vp
+    vp.init("cpu", "f64")
+    for name, kw in variants:                  # compile outside the timings
+        run(min(args.res, 16), 0.02, name, kw)
+    rows = {i: [] for i in range(len(variants))}
+    for rep in range(args.repeats):
+        for i, (name, kw) in enumerate(variants):
+            rows[i].append(run(args.res, args.t_end, name, kw))
+            t, n, k, s = rows[i][-1]
+            print(f"  {rep} {name} {kw}: solve {t:.2f} s, Newton {n}, Krylov {k}, "
+                  f"hierarchies {s}", flush=True)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                            capture_output=True, text=True).stdout.strip()
+    lines = [f"`python tools/bench_saddle.py --res {args.res} --t-end {args.t_end} "
+             f"--repeats {args.repeats}` at `{commit}` on {platform.node()} "
+             f"({os.cpu_count()} cores), CPU, f64.", "",
+             "| variant | stress solve (s, median) | Newton | Krylov | Krylov / Newton | "
+             "hierarchies |", "|---|---|---|---|---|---|"]
+    for i, (name, kw) in enumerate(variants):
+        t = statistics.median(r[0] for r in rows[i])
+        _, n, k, s = rows[i][0]
+        opts = ", ".join(f"{a}={b}" for a, b in kw.items())
+        lines.append(f"| {name}{' (' + opts + ')' if opts else ''} | {t:.2f} | {n} | {k} | "
+                     f"{k / max(n, 1):.1f} | {s} |")
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
