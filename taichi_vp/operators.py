@@ -310,14 +310,7 @@ def hessian_stages(act: ti.template(), n, x: ti.template(), sig: ti.template(),
         tv2[I] = _scaled_at(tv, wf, I, sdt)
     for d in ti.static(range(3)):
         _fill_face_ghosts_axis(tv2, walls, d, serial)
-    ti.loop_config(serialize=serial)
-    for k in range(n):
-        I = act[k]
-        b = coef[I][1]
-        gm = 0.0 * b
-        if b != 0.0:
-            gm = b * cell_bilinear(sig, x, I)
-        coef[I][2] = gm
+    gamma_stage(act, n, sig, x, coef, serial)
     if ti.static(periodic):
         fill_cell_ghosts_f(coef, walls, serial)
     ti.loop_config(serialize=serial)
@@ -327,6 +320,21 @@ def hessian_stages(act: ti.template(), n, x: ti.template(), sig: ti.template(),
         out[I] = r
         part[k] = (r * x[I]).sum()
     return sum_listed(part, part2, n, serial)
+
+
+@ti.func
+def gamma_stage(act: ti.template(), n, sig: ti.template(), x: ti.template(),
+                coef: ti.template(), serial: ti.template()):
+    """coef[..][2] = gamma_c = beta_c sigma^T Q x at the listed cells (a stage of a
+    kernel: the potential's curvature along x, which a Hessian product reads next)."""
+    ti.loop_config(serialize=serial)
+    for k in range(n):
+        I = act[k]
+        b = coef[I][1]
+        gm = 0.0 * b
+        if b != 0.0:
+            gm = b * cell_bilinear(sig, x, I)
+        coef[I][2] = gm
 
 
 @ti.kernel

@@ -37,7 +37,7 @@ import taichi as ti
 
 from . import operators as ops
 from .face_operator import DIAG, ROW, FaceOperator, ct_times
-from .face_vcycle import FaceMultigrid
+from .face_vcycle import FaceMultigrid, level_product
 from .precond import Jacobi
 from .reductions import sum_listed
 
@@ -50,7 +50,8 @@ class Saddle:
     driver calls instead of CG. ``apply`` (the solver's fallback direction) is Jacobi's.
 
     k, radial: Ct's pressure curvature and radial share (FaceOperator); nu, coarse_nu,
-    coarsest: the V-cycle's (FaceMultigrid); restart: GMRES iterations between restarts;
+    coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per velocity solve (each on
+    the last one's residual); restart: GMRES iterations between restarts;
     cg_first: Jacobi CG iterations tried first (0: none). A Newton system that CG solves
     within them costs no hierarchy; one it does not goes on by GMRES from CG's residual
     (the hierarchy is built only then), so an easy direction costs what Jacobi's does and a
@@ -60,18 +61,21 @@ class Saddle:
 
     def __init__(self, grid, k: float = 0.1, radial: float = 1.0, nu: int = 2,
                  coarse_nu: "int | None" = 1, coarsest: int = 400, restart: int = 40,
-                 cg_first: int = 0):
+                 cg_first: int = 0, cycles: int = 1):
         if any(grid.walls.periodic(d) for d in range(3)):
             raise ValueError(
                 "the saddle preconditioner needs walls on every axis (its face multigrid "
                 "does not wrap around a periodic axis); use preconditioner='jacobi'")
         if int(restart) != restart or restart < 1:
             raise ValueError(f"restart must be a whole number >= 1, got {restart!r}")
+        if int(cycles) != cycles or cycles < 1:
+            raise ValueError(f"cycles must be a whole number >= 1, got {cycles!r}")
         if int(cg_first) != cg_first or cg_first < 0:
             raise ValueError(f"cg_first must be a whole number >= 0, got {cg_first!r}")
         self.grid = grid
         self.restart = int(restart)
         self.cg_first = int(cg_first)
+        self.cycles = int(cycles)
         self.diagonal = None
         self.jacobi = Jacobi(grid)
         self.face = FaceOperator(grid, k, radial)
@@ -81,8 +85,9 @@ class Saddle:
         v3 = lambda: ti.Vector.ndarray(3, R, S)  # noqa: E731
         self.r_s, self.t_s, self.z_s, self.k_s = v6(), v6(), v6(), v6()
         self.r_u, self.b_u, self.z_u, self.k_u = v3(), v3(), v3(), v3()
+        self.e_r, self.e_x = v3(), v3()       # the later V-cycles' residual and correction
         for a in (self.r_s, self.t_s, self.z_s, self.k_s, self.r_u, self.b_u, self.z_u,
-                  self.k_u):
+                  self.k_u, self.e_r, self.e_x):
             a.fill(0)
         self.sdt = None
         self.setups = 0          # hierarchies built (for tests and benchmarks)
@@ -96,6 +101,15 @@ class Saddle:
     def setup(self, solver) -> None:
         """The Jacobi diagonal (the hierarchy is built in :meth:`solve`, when GMRES runs)."""
         self.jacobi.setup(solver)
+
+    def _velocity_solve(self, solver, serial) -> None:
+        """z_u = approximately A^-1 b_u: ``cycles`` V-cycles (each on the last one's
+        residual)."""
+        self.mg.vcycle(self.b_u, self.z_u)
+        for _ in range(self.cycles - 1):
+            level_product(self.mg.levels[0], self.z_u, self.e_r, serial, self.b_u)
+            self.mg.vcycle(self.e_r, self.e_x)
+            _add_faces(solver.act, int(solver.n_act), self.e_x, self.z_u)
 
     def build(self, solver) -> None:
         """Ct^-1, the face operator and the V-cycle's levels at the solver's current
@@ -167,7 +181,7 @@ class Saddle:
         ws, wf, walls = g.w_stress, g.w_face, g.walls_vec
         _first_half(solver.act, n, np.ascontiguousarray(v).reshape(n, COLUMNS), self.r_s,
                     self.r_u, self.face.ct, self.t_s, ws, wf, self.b_u, walls, inv_h, serial)
-        self.mg.vcycle(self.b_u, self.z_u)
+        self._velocity_solve(solver, serial)
         z, kz = np.empty((n, COLUMNS)), np.empty((n, COLUMNS))
         _second_half(solver.act, n, self.z_u, self.r_s, self.face.ct, self.jacobi.diagonal,
                      solver.coef, ws, wf, solver.sigma, solver.diag_b, self.z_s, self.k_s,
@@ -339,14 +353,7 @@ def _k_stages(act: ti.template(), n, ys: ti.template(), yu: ti.template(), sig: 
     if ti.static(fill):
         for d in ti.static(range(3)):
             ops._fill_face_ghosts_axis(yu, walls, d, serial)
-    ti.loop_config(serialize=serial)
-    for k in range(n):
-        I = act[k]
-        b = coef[I][1]
-        gm = 0.0 * b
-        if b != 0.0:
-            gm = b * ops.cell_bilinear(sig, ys, I)
-        coef[I][2] = gm
+    ops.gamma_stage(act, n, sig, ys, coef, serial)
     ti.loop_config(serialize=serial)
     for k in range(n):
         I = act[k]
@@ -412,3 +419,11 @@ def _put_stress(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
                 out[I][c] += x[q, c]
             else:
                 out[I][c] = x[q, c]
+
+
+@ti.kernel
+def _add_faces(act: ti.types.ndarray(), n: ti.i32, x: ti.types.ndarray(),
+               y: ti.types.ndarray()):
+    """y += x on the listed indices (face arrays)."""
+    for q in range(n):
+        y[act[q]] += x[act[q]]

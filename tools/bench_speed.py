@@ -98,6 +98,24 @@ def part2(resolutions, t_end, scene="slump", precond="jacobi"):
     return out, slope
 
 
+def _summary_header(first):
+    return [f"| {first} | wall time (s) | process CPU / wall | steps | Newton | Newton / step | "
+            "Krylov | Krylov / Newton | slump (mm) | spread (mm) | largest volume drift |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+
+def _summary_row(name, s):
+    """A table row of a run's summary (see bench_scenes.run_scene)."""
+    return (f"| {name} | {s['wall_time_s']:.1f} | "
+            f"{s['process_cpu_s'] / s['process_wall_s']:.2f} | {s['steps']} | "
+            f"{s['newton_iterations_total']} | "
+            f"{s['newton_iterations_total'] / s['steps']:.1f} | "
+            f"{s['cg_iterations_total']} | "
+            f"{s['cg_iterations_total'] / max(1, s['newton_iterations_total']):.0f} | "
+            f"{s['slump_mm']:.1f} | {s['spread_mm']:.1f} | "
+            f"{100 * s['largest_volume_drift']:.2f} % |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--baseline", default="6dfd7a6", help="commit to compare against")
@@ -132,20 +150,9 @@ def main(argv=None):
                   f"`{args.baseline}`", "",
                   f"Alternating fresh processes, {args.repeats} of each, warm offline cache; "
                   "wall time of the run (scene built to summary written).", "",
-                  "| code | wall time (s) | process CPU / wall | steps | Newton | Newton / step | "
-                  "CG | CG / Newton | slump (mm) | spread (mm) | largest volume drift |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  *_summary_header("code")]
         for name, runs in rows.items():
-            for s in runs:
-                lines.append(
-                    f"| {name} | {s['wall_time_s']:.1f} | "
-                    f"{s['process_cpu_s'] / s['process_wall_s']:.2f} | {s['steps']} | "
-                    f"{s['newton_iterations_total']} | "
-                    f"{s['newton_iterations_total'] / s['steps']:.1f} | "
-                    f"{s['cg_iterations_total']} | "
-                    f"{s['cg_iterations_total'] / max(1, s['newton_iterations_total']):.0f} | "
-                    f"{s['slump_mm']:.1f} | {s['spread_mm']:.1f} | "
-                    f"{100 * s['largest_volume_drift']:.2f} % |")
+            lines += [_summary_row(name, s) for s in runs]
         if "baseline" in med:
             lines += ["", f"**Speed-up (ratio of median wall times): "
                       f"{med['baseline'] / med['current']:.2f}x** "
@@ -183,17 +190,9 @@ def main(argv=None):
                 runs[pre].append(s)
                 print(f"  {pre}: {s['wall_time_s']:.1f} s", flush=True)
         lines += [f"## Bingham slump, {args.res}^3, to {args.t_end} s, per preconditioner", "",
-                  "| preconditioner | wall time (s) | process CPU / wall | steps | Newton | "
-                  "Krylov | Krylov / Newton | slump (mm) | spread (mm) |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  *_summary_header("preconditioner (Krylov: CG or GMRES)")]
         for pre, rs in runs.items():
-            for s in rs:
-                lines.append(
-                    f"| {pre} | {s['wall_time_s']:.1f} | "
-                    f"{s['process_cpu_s'] / s['process_wall_s']:.2f} | {s['steps']} | "
-                    f"{s['newton_iterations_total']} | {s['cg_iterations_total']} | "
-                    f"{s['cg_iterations_total'] / max(1, s['newton_iterations_total']):.1f} | "
-                    f"{s['slump_mm']:.1f} | {s['spread_mm']:.1f} |")
+            lines += [_summary_row(pre, s) for s in rs]
         lines += [""]
     lines += [f"The tool took {time.time() - t0:.0f} s.", ""]
     text = "\n".join(lines)

@@ -192,34 +192,18 @@ def fgmres(K, b, Pinv, maxit, done, weight=None):
     """Flexible GMRES from 0, without restarts (right preconditioning, the preconditioned
     directions kept, so the iterate is at hand after each step for ``done(x)``). It
     minimizes the residual in the norm ``sqrt(r . weight r)`` (weight: a positive vector;
-    None for the Euclidean)."""
+    None for the Euclidean). The package's (:func:`taichi_vp.saddle.fgmres`) with the
+    probe's interface; returns (x, iterations, state)."""
+    from taichi_vp.saddle import fgmres as package_fgmres
     wt = np.ones_like(b) if weight is None else weight
-    nb = float(np.sqrt(b @ (wt * b)))
-    V = [b / nb]
-    Z = []
-    Hh = np.zeros((maxit + 1, maxit))
-    for j in range(maxit):
-        Z.append(Pinv(V[j]))
-        w = K(Z[j])
-        for i in range(j + 1):                       # modified Gram-Schmidt, twice
-            h = float(w @ (wt * V[i]))
-            Hh[i, j] += h
-            w = w - h * V[i]
-        for i in range(j + 1):
-            h = float(w @ (wt * V[i]))
-            Hh[i, j] += h
-            w = w - h * V[i]
-        Hh[j + 1, j] = float(np.sqrt(w @ (wt * w)))
-        e1 = np.zeros(j + 2)
-        e1[0] = nb
-        yk = np.linalg.lstsq(Hh[:j + 2, :j + 1], e1, rcond=None)[0]
-        x = np.array(Z).T @ yk
-        if done(x):
-            return x, j + 1, "converged"
-        if Hh[j + 1, j] == 0.0:
-            return x, j + 1, "breakdown"
-        V.append(w / Hh[j + 1, j])
-    return x, maxit, "capped"
+
+    def op(v):
+        z = Pinv(v)
+        return z, K(z)
+
+    x, its, ok = package_fgmres(op, b, wt, lambda y: 0.0 if done(y) else 1.0, 0.5, maxit,
+                                maxit)
+    return x, its, "converged" if ok else ("capped" if its >= maxit else "breakdown")
 
 
 def face_matrix(A, fmask):
