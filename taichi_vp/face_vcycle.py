@@ -173,7 +173,8 @@ class FaceMultigrid:
             Z[:, 3 + a, b] = -x[:, b, c]
             Z[:, 3 + a, c] = x[:, c, b]
         Z *= on[:, None, :]
-        _copy_rows(Z.reshape(lv.n_act, 3 * MODES), zt, lv.n_act)
+        real = self.grid.np_real
+        _copy_rows(Z.reshape(lv.n_act, 3 * MODES).astype(real), zt, lv.n_act)
         tmp, out = self._arrays(lvl)[2], self._scratch(lvl)
         AZ = np.zeros((lv.n_act, 3 * MODES))
         for m in range(MODES):
@@ -187,11 +188,12 @@ class FaceMultigrid:
             return None
         Zk = np.zeros((lv.n_act, MODES, 3))
         Zk[:, :keep.sum()] = np.einsum("qmc,mk->qkc", Z, U[:, keep] / np.sqrt(lam[keep]))
-        _copy_rows(Zk.reshape(lv.n_act, 3 * MODES), zt, lv.n_act)
+        _copy_rows(Zk.reshape(lv.n_act, 3 * MODES).astype(real), zt, lv.n_act)
         AZk = np.einsum("qmc,mk->qkc", AZ.reshape(lv.n_act, MODES, 3),
                         U[:, keep] / np.sqrt(lam[keep]))
         AZk = np.concatenate([AZk, np.zeros((lv.n_act, MODES - AZk.shape[1], 3))], axis=1)
-        _copy_rows(AZk.reshape(lv.n_act, 3 * MODES), self._modes_nd[lvl][1], lv.n_act)
+        _copy_rows(AZk.reshape(lv.n_act, 3 * MODES).astype(real), self._modes_nd[lvl][1],
+                   lv.n_act)
         return zt
 
     def _mode_arrays(self, lvl, n):
@@ -233,7 +235,7 @@ class FaceMultigrid:
         _gather_faces(lv.act, n, b, gathered)
         out = np.zeros(3 * n)
         out[self._coarsest_pos] = self.coarse_inverse @ gathered.ravel()[self._coarsest_pos]
-        _scatter_faces(lv.act, n, out.reshape(n, 3), x)
+        _scatter_faces(lv.act, n, out.reshape(n, 3).astype(self.grid.np_real), x)
 
 
 def level_product(lv, x, out, serial: bool, b=None) -> None:

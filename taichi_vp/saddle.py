@@ -144,7 +144,7 @@ class Saddle:
         act, ws, wf, walls = solver.act, g.w_stress, g.w_face, g.walls_vec
         # per unknown: the weight (the inverse diagonals of H and of A), 1, the right-hand
         # side (-grad, or CG's residual); 0 elsewhere
-        setup = np.zeros((n, 3, COLUMNS))
+        setup = np.zeros((n, 3, COLUMNS), g.np_real)
         _weights(act, n, self.jacobi.diagonal, self.face.stencil, source, sign, ws, wf, setup)
         rhs = setup[:, 2].ravel()
         # a weight of 0 (an unknown without a diagonal) would hide its residual: the mean
@@ -160,7 +160,8 @@ class Saddle:
 
         def stress_residual(x):
             """|rhs - H s| for the stress part s of x."""
-            return _stress_residual(act, n, x.reshape(n, COLUMNS), self.t_s, source, sign,
+            xs = x.astype(g.np_real, copy=False).reshape(n, COLUMNS)
+            return _stress_residual(act, n, xs, self.t_s, source, sign,
                                     solver.sigma, solver.coef, ws, wf, solver.diag_b,
                                     solver.tv, solver.tv2, self.k_s, part, part2, walls,
                                     inv_h, sdt, eps, serial) ** 0.5
@@ -168,7 +169,8 @@ class Saddle:
         x, its_g, ok = fgmres(precondition_and_multiply, rhs, wt, stress_residual, atol,
                               max_its - its, self.restart)
         self.gmres_iterations += its_g
-        _put_stress(act, n, x.reshape(n, COLUMNS), solver.dirn, its > 0)
+        _put_stress(act, n, x.astype(g.np_real, copy=False).reshape(n, COLUMNS), solver.dirn,
+                    its > 0)
         return its + its_g, ok
 
     def precondition_and_multiply(self, solver, sdt: float, v):
@@ -179,10 +181,11 @@ class Saddle:
         serial = bool(solver.serial_kernels())
         inv_h = 1.0 / g.h
         ws, wf, walls = g.w_stress, g.w_face, g.walls_vec
-        _first_half(solver.act, n, np.ascontiguousarray(v).reshape(n, COLUMNS), self.r_s,
+        v = np.ascontiguousarray(v, g.np_real).reshape(n, COLUMNS)
+        _first_half(solver.act, n, v, self.r_s,
                     self.r_u, self.face.ct, self.t_s, ws, wf, self.b_u, walls, inv_h, serial)
         self._velocity_solve(solver, serial)
-        z, kz = np.empty((n, COLUMNS)), np.empty((n, COLUMNS))
+        z, kz = (np.empty((n, COLUMNS), g.np_real) for _ in range(2))
         _second_half(solver.act, n, self.z_u, self.r_s, self.face.ct, self.jacobi.diagonal,
                      solver.coef, ws, wf, solver.sigma, solver.diag_b, self.z_s, self.k_s,
                      self.k_u, self.b_u, z, kz, walls, inv_h, sdt, solver.options.proximal,

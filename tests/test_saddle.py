@@ -157,6 +157,27 @@ def test_gmres_direction_meets_the_newton_residual_and_is_cgs(state):
     solver.precond = pc.make("jacobi", solver)
 
 
+def test_more_v_cycles_fewer_gmres_iterations(state):
+    """Each V-cycle of a velocity solve shrinks its error: with three a direction to 1e-8
+    needs fewer GMRES iterations than with one, and the same direction."""
+    grid, solver, _, sdt, _ = state
+    grad = solver.grad.to_numpy()
+    smask = grid.w_stress.to_numpy() > 0
+    gnorm = float(np.linalg.norm(grad[smask]))
+    runs = []
+    for cycles in (1, 3):
+        solver.precond = Saddle(grid, coarsest=40, cycles=cycles)
+        solver.precond.prepare(solver, sdt)
+        solver.dirn.fill(0)
+        its, ok = solver._newton_direction(sdt, 1.0 / grid.h, 1e-8 * gnorm, 5000)
+        assert ok
+        assert len(solver.precond.mg.levels) >= 2       # a real V-cycle, not the exact solve
+        runs.append((its, solver.dirn.to_numpy()))
+    assert runs[1][0] < runs[0][0], (runs[0][0], runs[1][0])
+    assert np.abs(runs[1][1] - runs[0][1]).max() <= 1e-5 * np.abs(runs[0][1]).max()
+    solver.precond = pc.make("jacobi", solver)
+
+
 def _slump_solver(preconditioner, **kw):
     """A Bingham block collapsing under gravity on a free-slip floor, one stress solve."""
     rng = np.random.default_rng(5)
@@ -215,7 +236,7 @@ def test_bad_input_is_a_clear_error():
         vp.StressSolver(grid, vp.bingham(6000.0, 30.0), RHO,
                         SolverOptions(preconditioner="saddle"))
     walls = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip"))
-    for bad in (dict(restart=0), dict(cg_first=-1), dict(restart=2.5)):
+    for bad in (dict(restart=0), dict(cg_first=-1), dict(restart=2.5), dict(cycles=0)):
         with pytest.raises(ValueError):
             Saddle(walls, **bad)
     with pytest.raises(ValueError, match="preconditioner"):
