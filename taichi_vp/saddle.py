@@ -55,13 +55,14 @@ class Saddle:
     cg_first: Jacobi CG iterations tried first (0: none). A Newton system that CG solves
     within them costs no hierarchy; one it does not goes on by GMRES from CG's residual
     (the hierarchy is built only then), so an easy direction costs what Jacobi's does and a
-    hard one at most ``cg_first`` CG iterations more than the saddle's."""
+    hard one at most ``cg_first`` CG iterations more than the saddle's. The default, 100,
+    was the fastest measured on the 100^3 slump (docs/performance.md)."""
 
     name = "saddle"
 
     def __init__(self, grid, k: float = 0.1, radial: float = 1.0, nu: int = 2,
                  coarse_nu: "int | None" = 1, coarsest: int = 400, restart: int = 40,
-                 cg_first: int = 0, cycles: int = 1):
+                 cg_first: int = 100, cycles: int = 1):
         if any(grid.walls.periodic(d) for d in range(3)):
             raise ValueError(
                 "the saddle preconditioner needs walls on every axis (its face multigrid "

@@ -42,7 +42,7 @@ def state():
     info = _gravity_step(grid, solver)
     assert info.converged and info.newton_iterations >= 1
     sdt = DT / RHO
-    exact = Saddle(grid, coarsest=100000)
+    exact = Saddle(grid, coarsest=100000, cg_first=0)
     exact.prepare(solver, sdt)
     exact.setup(solver)
     exact.build(solver)
@@ -128,8 +128,10 @@ def test_block_factorization_solves_the_velocity_row(state):
 
 
 def _direction(solver, sdt, atol, name):
-    """The Newton direction at the solver's state by preconditioner ``name``."""
-    solver.precond = pc.make(name, solver)
+    """The Newton direction at the solver's state by preconditioner ``name`` (the saddle
+    one without CG first)."""
+    solver.precond = pc.make(name, solver) if name == "jacobi" else \
+        Saddle(solver.grid, cg_first=0)
     solver.precond.prepare(solver, sdt)
     solver.dirn.fill(0)
     its, ok = solver._newton_direction(sdt, 1.0 / solver.grid.h, atol, 5000)
@@ -166,7 +168,7 @@ def test_more_v_cycles_fewer_gmres_iterations(state):
     gnorm = float(np.linalg.norm(grad[smask]))
     runs = []
     for cycles in (1, 3):
-        solver.precond = Saddle(grid, coarsest=40, cycles=cycles)
+        solver.precond = Saddle(grid, coarsest=40, cycles=cycles, cg_first=0)
         solver.precond.prepare(solver, sdt)
         solver.dirn.fill(0)
         its, ok = solver._newton_direction(sdt, 1.0 / grid.h, 1e-8 * gnorm, 5000)
@@ -198,6 +200,8 @@ def test_whole_solve_equals_jacobi_in_fewer_krylov_iterations():
     grid, sj = _slump_solver("jacobi")
     info_j = _gravity_step(grid, sj)
     _, ss = _slump_solver("saddle")
+    assert isinstance(ss.precond, Saddle) and ss.precond.cg_first == 100   # (the default)
+    ss.precond = Saddle(grid, cg_first=0)
     info_s = _gravity_step(grid, ss)
     assert info_j.converged and info_s.converged
     a, b = sj.sigma.to_numpy(), ss.sigma.to_numpy()
