@@ -134,9 +134,9 @@ class Saddle:
             its, ok = solver.cg.solve(solver.act, n, solver.hessian_args(sdt), self.jacobi,
                                       solver.grad, solver.dirn, atol,
                                       min(self.cg_first, max_its))
-            if its < self.cg_first or its >= max_its:
-                return its, ok          # converged (or broke down, or out of iterations)
-            source, sign = solver.cg.r, 1.0       # CG's residual -grad - H d
+            if ok or its >= max_its:
+                return its, ok          # converged or broke down; or out of iterations
+            source, sign = solver.cg.r, 1.0       # capped: CG's residual -grad - H d
         self.build(solver)
         serial = bool(solver.serial_kernels())
         g = self.grid
