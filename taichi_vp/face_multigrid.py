@@ -57,6 +57,7 @@ class CoarseLevel:
         self.stencil = None     # (capacity, 3 * CROW)
         self.fine_capacity = 0
         self.weights = None     # (fine listed, 3 * PARENTS): P's weights of each fine face
+        self.parents = None     # (fine listed, 3 * PARENTS): their coarse listed slots (-1)
         self.table = ti.ndarray(ti.i32, (3, ROW, 4))     # FACE_STENCIL: (c2, offset)
         self.table.from_numpy(np.array([[(c2,) + o for c2, o in row] for row in FACE_STENCIL],
                                        np.int32))
@@ -75,10 +76,11 @@ class CoarseLevel:
         if fine.n_act > self.fine_capacity:
             self.fine_capacity = max(64, int(1.25 * fine.n_act))
             self.weights = ti.ndarray(self.real, (self.fine_capacity, 3 * PARENTS))
+            self.parents = ti.ndarray(ti.i32, (self.fine_capacity, 3 * PARENTS))
         _prolongation(fine.act, fine.n_act, fine.faces, self.exists, self.weights,
-                      surface_neumann)
+                      surface_neumann, self.slot, self.parents)
         _galerkin(fine.act, fine.n_act, fine.slot, fine.stencil, fine.full, self.table,
-                  self.weights, self.act, self.n_act, self.slot, self.stencil, serial)
+                  self.weights, self.parents, self.act, self.n_act, self.stencil, serial)
 
     def level(self) -> Level:
         """This level, for its smoother and the next level's build."""
@@ -146,7 +148,11 @@ def _parent(I, c: ti.template(), k: ti.template()):
 @ti.kernel
 def _prolongation(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
                   exists: ti.types.ndarray(), wts: ti.types.ndarray(),
-                  surface_neumann: ti.template()):
+                  surface_neumann: ti.template(), cslot: ti.types.ndarray(),
+                  parents: ti.types.ndarray()):
+    """wts[q, 8 c + k]: P's weight of candidate parent k of fine face (listed q, component
+    c) (see the module's docstring), 0 where it is none; parents[q, 8 c + k]: that parent's
+    coarse listed slot, -1 where the weight is 0."""
     for q in range(n):
         I = act[q]
         for c in ti.static(range(3)):
@@ -177,6 +183,11 @@ def _prolongation(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
                             w[k] *= 2.0
             for k in ti.static(range(PARENTS)):
                 wts[q, c * PARENTS + k] = w[k]
+                slot = -1
+                if w[k] != 0.0:
+                    J, _ = _parent(I, c, k)
+                    slot = cslot[J]
+                parents[q, c * PARENTS + k] = slot
 
 
 @ti.func
@@ -212,45 +223,29 @@ def _parent_dyn(I, c, k):
 
 
 @ti.func
-def _parents(I, c, q, wts: ti.template()):
-    """The coarse storage indices (rows of a matrix) and weights of fine face (I, c),
-    listed at q; weight 0 where a candidate is not a parent."""
-    P = ti.Matrix.zero(ti.i32, PARENTS, 3)
-    w = ti.Vector.zero(float, PARENTS)
-    for k in range(PARENTS):
-        wk = wts[q, c * PARENTS + k]
-        if wk != 0.0:
-            J, _ = _parent_dyn(I, c, k)
-            for d in ti.static(range(3)):
-                P[k, d] = J[d]
-            w[k] = wk
-    return P, w
-
-
-@ti.func
-def _add_entry(Pi, wi, rows, c, J, c2, v, q2, wts: ti.template(), cst: ti.template()):
-    """Add fine entry v (column: face c2 at J, listed q2) into the coarse rows of its
-    row's parents (Pi, weights wi, coarse listed rows ``rows``; the row's component c)."""
-    Pj, wj = _parents(J, c2, q2, wts)
-    for ki in range(PARENTS):
-        if wi[ki] != 0.0:
-            row = rows[ki]
-            a = wi[ki] * v
-            for kj in range(PARENTS):
-                if wj[kj] != 0.0:
-                    d = ti.Vector([Pj[kj, 0] - Pi[ki, 0], Pj[kj, 1] - Pi[ki, 1],
-                                   Pj[kj, 2] - Pi[ki, 2]])
-                    pos = _coarse_pos(d)
+def _add_entry(q, c, rows, wi, cact: ti.template(), c2, v, q2, wts: ti.template(),
+               parents: ti.template(), cst: ti.template()):
+    """Add fine entry v (row: face c of listed q, whose parents are the coarse listed
+    ``rows`` with weights wi; column: face c2 of listed q2) into the coarse rows of the
+    row's parents, at the offsets of the column's parents."""
+    for kj in range(PARENTS):
+        cj = parents[q2, c2 * PARENTS + kj]
+        if cj >= 0:
+            b = wts[q2, c2 * PARENTS + kj] * v
+            Pj = cact[cj]
+            for ki in range(PARENTS):
+                if rows[ki] >= 0:
+                    pos = _coarse_pos(Pj - cact[rows[ki]])
                     if pos >= 0:
-                        cst[row, c * CROW + c2 * SPAN ** 3 + pos] += a * wj[kj]
+                        cst[rows[ki], c * CROW + c2 * SPAN ** 3 + pos] += wi[ki] * b
 
 
 @ti.kernel
 def _galerkin(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
               st: ti.types.ndarray(), fine_full: ti.template(), table: ti.types.ndarray(),
-              wts: ti.types.ndarray(),
-              cact: ti.types.ndarray(), cn: ti.i32, cslot: ti.types.ndarray(),
-              cst: ti.types.ndarray(), serial: ti.template()):
+              wts: ti.types.ndarray(), parents: ti.types.ndarray(),
+              cact: ti.types.ndarray(), cn: ti.i32, cst: ti.types.ndarray(),
+              serial: ti.template()):
     """cst = P^T A P, scattered from each fine entry (atomic adds; on one thread where
     ``serial``, so the sums keep their order)."""
     for q in range(cn):
@@ -260,12 +255,15 @@ def _galerkin(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
     for q in range(n):
         I = act[q]
         for c in range(3):
-            Pi, wi = _parents(I, c, q, wts)
             rows = ti.Vector.zero(ti.i32, PARENTS)
+            wi = ti.Vector.zero(float, PARENTS)
+            anyp = 0
             for k in range(PARENTS):
-                if wi[k] != 0.0:
-                    rows[k] = cslot[Pi[k, 0], Pi[k, 1], Pi[k, 2]]
-            if wi.sum() != 0.0:
+                rows[k] = parents[q, c * PARENTS + k]
+                wi[k] = wts[q, c * PARENTS + k]
+                if rows[k] >= 0:
+                    anyp = 1
+            if anyp == 1:
                 if ti.static(fine_full):
                     for e in range(CROW):
                         v = st[q, c * CROW + e]
@@ -273,11 +271,13 @@ def _galerkin(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
                             c2 = e // SPAN ** 3
                             pos = e % SPAN ** 3
                             J = I + ti.Vector([pos // 25 - 2, (pos // 5) % 5 - 2, pos % 5 - 2])
-                            _add_entry(Pi, wi, rows, c, J, c2, v, slot[J], wts, cst)
+                            _add_entry(q, c, rows, wi, cact, c2, v, slot[J], wts, parents,
+                                       cst)
                 else:
                     for j in range(ROW):
                         v = st[q, c * ROW + j]
                         if v != 0.0:
                             c2 = table[c, j, 0]
                             J = I + ti.Vector([table[c, j, 1], table[c, j, 2], table[c, j, 3]])
-                            _add_entry(Pi, wi, rows, c, J, c2, v, slot[J], wts, cst)
+                            _add_entry(q, c, rows, wi, cact, c2, v, slot[J], wts, parents,
+                                       cst)
