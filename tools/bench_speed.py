@@ -138,7 +138,8 @@ def main(argv=None):
     commit = _git("rev-parse", "--short", "HEAD")
     dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
     t0 = time.time()
-    lines = [f"Made by `python tools/bench_speed.py --baseline {args.baseline}` at commit "
+    how = " ".join(argv) if argv is not None else " ".join(sys.argv[1:])
+    lines = [f"Made by `python tools/bench_speed.py {how}` at commit "
              f"`{commit}`{' (with uncommitted changes)' if dirty else ''} on "
              f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cores), CPU, f64.",
              ""]
