@@ -202,27 +202,6 @@ def _coarse_pos(d):
 
 
 @ti.func
-def _parent_dyn(I, c, k):
-    """:func:`_parent` with the component and the candidate known at run time only."""
-    side = k // 4
-    L = I - PAD
-    J = L // 2
-    w = 1.0
-    if L[c] % 2 == 1:
-        J[c] = L[c] // 2 + side
-        w = 0.5
-    elif side == 1:
-        w = 0.0
-    for ax_i in ti.static(range(1, 3)):
-        s = (k >> (2 - ax_i)) & 1
-        a = (c + ax_i) % 3
-        toward = ti.select(L[a] % 2 == 0, -1, 1)
-        J[a] = L[a] // 2 + s * toward
-        w *= ti.select(s == 0, 0.75, 0.25)
-    return J + PAD, w
-
-
-@ti.func
 def _add_entry(q, c, rows, wi, cact: ti.template(), c2, v, q2, wts: ti.template(),
                parents: ti.template(), cst: ti.template()):
     """Add fine entry v (row: face c of listed q, whose parents are the coarse listed

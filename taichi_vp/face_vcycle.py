@@ -25,7 +25,7 @@ import numpy as np
 import taichi as ti
 
 from .boundaries import PERIODIC
-from .face_multigrid import PARENTS, SPAN, CoarseLevel, _parent_dyn
+from .face_multigrid import PARENTS, SPAN, CoarseLevel
 from .face_operator import FACE_STENCIL, ROW
 from .face_smoother import EdgePatchGS, row_times
 from .layout import PAD
@@ -123,9 +123,11 @@ class FaceMultigrid:
         nxt = self.levels[lvl + 1]
         coarse = self.coarse[lvl]
         _zero_listed(nxt.act, nxt.n_act, cb)
-        _restrict(lv.act, lv.n_act, lv.faces, coarse.weights, r, cb, self.serial)
+        _restrict(lv.act, lv.n_act, lv.faces, coarse.weights, coarse.parents, coarse.act, r,
+                  cb, self.serial)
         self._cycle(lvl + 1, cb, cx)
-        _prolong_add(lv.act, lv.n_act, lv.faces, coarse.weights, cx, x)
+        _prolong_add(lv.act, lv.n_act, lv.faces, coarse.weights, coarse.parents, coarse.act,
+                     cx, x)
         self._rigid_correct(lvl, b, x, r)
         for _ in range(nu):
             gs.sweep(b, x, reverse=True)
@@ -307,25 +309,26 @@ def _apply(act: ti.types.ndarray(), n: ti.i32, st: ti.types.ndarray(),
 
 @ti.kernel
 def _restrict(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
-              wts: ti.types.ndarray(), r: ti.types.ndarray(), rc: ti.types.ndarray(),
+              wts: ti.types.ndarray(), parents: ti.types.ndarray(),
+              cact: ti.types.ndarray(), r: ti.types.ndarray(), rc: ti.types.ndarray(),
               serial: ti.template()):
     """rc += P^T r (rc cleared on the coarse list before; atomic adds, in order where
-    ``serial``)."""
+    ``serial``). parents: each fine face's parents' coarse listed slots (CoarseLevel)."""
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
         for c in ti.static(range(3)):
             if faces[I][c] > 0.0:
                 for k in range(PARENTS):
-                    w = wts[q, c * PARENTS + k]
-                    if w != 0.0:
-                        J, _ = _parent_dyn(I, c, k)
-                        rc[J][c] += w * r[I][c]
+                    p = parents[q, c * PARENTS + k]
+                    if p >= 0:
+                        rc[cact[p]][c] += wts[q, c * PARENTS + k] * r[I][c]
 
 
 @ti.kernel
 def _prolong_add(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
-                 wts: ti.types.ndarray(), ec: ti.types.ndarray(), x: ti.types.ndarray()):
+                 wts: ti.types.ndarray(), parents: ti.types.ndarray(),
+                 cact: ti.types.ndarray(), ec: ti.types.ndarray(), x: ti.types.ndarray()):
     """x += P ec on the fine level's unknown faces."""
     for q in range(n):
         I = act[q]
@@ -333,10 +336,9 @@ def _prolong_add(act: ti.types.ndarray(), n: ti.i32, faces: ti.types.ndarray(),
             if faces[I][c] > 0.0:
                 acc = 0.0
                 for k in range(PARENTS):
-                    w = wts[q, c * PARENTS + k]
-                    if w != 0.0:
-                        J, _ = _parent_dyn(I, c, k)
-                        acc += w * ec[J][c]
+                    p = parents[q, c * PARENTS + k]
+                    if p >= 0:
+                        acc += wts[q, c * PARENTS + k] * ec[cact[p]][c]
                 x[I][c] = x[I][c] + acc
 
 

@@ -86,9 +86,12 @@ class Saddle:
         v3 = lambda: ti.Vector.ndarray(3, R, S)  # noqa: E731
         self.r_s, self.t_s, self.z_s, self.k_s = v6(), v6(), v6(), v6()
         self.r_u, self.b_u, self.z_u, self.k_u = v3(), v3(), v3(), v3()
-        self.e_r, self.e_x = v3(), v3()       # the later V-cycles' residual and correction
+        # the later V-cycles' residual and correction (only with more than one)
+        self.e_r, self.e_x = (v3(), v3()) if self.cycles > 1 else (None, None)
         for a in (self.r_s, self.t_s, self.z_s, self.k_s, self.r_u, self.b_u, self.z_u,
                   self.k_u, self.e_r, self.e_x):
+            if a is None:
+                continue
             a.fill(0)
         self.sdt = None
         self.setups = 0          # hierarchies built (for tests and benchmarks)
