@@ -195,11 +195,13 @@ class Hierarchy:
 
     def __init__(self, A, coords, comp, nu=2, coarsest=400, omega_frac=1.0, rigid=True,
                  block=None, linear=True, smoother="jacobi", modes=None,
-                 surface_neumann=False):
+                 surface_neumann=False, coarse_from=None):
         """coords: (n, 3) logical face indices (the face's own axis: the plane index; the
         others: the cell index), comp: (n,) the component of each face; linear: the
         interpolation across a face's axis (see :func:`prolongation`); modes: more fields
-        (n, m) of the finest level to correct exactly with the rigid motions."""
+        (n, m) of the finest level to correct exactly with the rigid motions;
+        coarse_from: another operator on the finest faces whose Galerkin product makes the
+        first coarse level (A itself is smoothed on the finest: a non-Galerkin hierarchy)."""
         self.levels = []
         self.rigid = []
         self.nu = nu
@@ -239,6 +241,8 @@ class Hierarchy:
             om = omega_frac / lam_max(A, dinv)
             P, coords, comp, nc = prolongation(coords, comp, linear, surface_neumann)
             self.levels.append((A, dinv, om, P))
+            if coarse_from is not None and len(self.levels) == 1:
+                A = coarse_from
             A = galerkin(A, P, nc)
         self.sizes = [lv[0].n for lv in self.levels]
 

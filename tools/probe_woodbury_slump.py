@@ -55,6 +55,19 @@ its largest difference from the probed matrix and the times of its setup and pro
 against a product with H; with ``--smoother patches-gs`` the finest level's sweeps are
 the package's kernel too (:mod:`taichi_vp.face_smoother`), checked against the probe's.
 
+Where the count grows from (the spectrum of ``P^-1 H``), with ``--outer cg --inner cg``:
+
+* ``--ritz``: the extremes of that spectrum from the CG's Lanczos coefficients (converge
+  far, ``--rtol 1e-8``), and for each extreme mode the shares of its curvature in the
+  pressure term and in ``B D B^T``, of its stresses in pressures, in cut cells and in
+  cells without ``f''``; ``--ritz-jacobi``: Jacobi's extremes too;
+* ``--ct schwarz-weighted`` (or ``schwarz``): ``Ct^-1`` replaced by an additive Schwarz
+  inverse of C over each cell's patch (its three normal stresses and twelve edges, each
+  edge weighted 1/2, or 1), so that the normal-shear coupling is kept; the face operator
+  follows (its rows reach two indices: probed with period 5), unless ``--a-from-block``;
+* ``--exact-stress`` (``--outer gmres``): the factorization's stress solves exact, the
+  face operator still the block ``Ct``'s.
+
 ``--spectrum`` instead assembles ``H`` (a column per stress unknown) and prints the
 eigenvalues of ``D^-1/2 H D^-1/2`` (D its diagonal, which is Jacobi's): the extremes, how
 many lie below 1e-3 and 1e-2, and for the smallest modes the share of their curvature that
@@ -80,14 +93,40 @@ from taichi_vp.layout import PAD  # noqa: E402
 E = np.ones(3) / np.sqrt(3.0)     # the direction of a cell's mean normal stress (pressure)
 
 
-def cg(A, b, M, rtol, maxit, flexible=False):
-    """PCG from 0; ``flexible``: Polak-Ribiere beta, for a preconditioner that varies."""
+def ritz_extremes(coeffs, vectors=None):
+    """The smallest and largest eigenvalues of the Lanczos matrix that a PCG's (alpha,
+    beta) pairs define: estimates of the extremes of the preconditioned operator's
+    spectrum (exact ones once CG has converged far). With the PCG's ``vectors`` (its
+    z / sqrt(r.z)), also the two Ritz vectors: (low, high, x_low, x_high)."""
+    a = np.array([c[0] for c in coeffs])
+    bt = np.array([c[1] for c in coeffs])
+    n = len(a)
+    T = np.zeros((n, n))
+    for j in range(n):
+        T[j, j] = 1.0 / a[j] + (bt[j - 1] / a[j - 1] if j else 0.0)
+        if j + 1 < n:
+            T[j, j + 1] = T[j + 1, j] = np.sqrt(bt[j]) / a[j]
+    if vectors is None:
+        ev = np.linalg.eigvalsh(T)
+        return float(ev[0]), float(ev[-1])
+    ev, Y = np.linalg.eigh(T)
+    V = [(-1) ** j * vectors[j] for j in range(n)]
+    ritz = [sum(Y[j, i] * V[j] for j in range(n)) for i in (0, n - 1)]
+    return float(ev[0]), float(ev[-1]), ritz[0], ritz[1]
+
+
+def cg(A, b, M, rtol, maxit, flexible=False, coeffs=None, vectors=None):
+    """PCG from 0; ``flexible``: Polak-Ribiere beta, for a preconditioner that varies;
+    ``coeffs``: a list each iteration's (alpha, beta) is appended to (see ritz_extremes),
+    ``vectors``: one its z / sqrt(r.z) are."""
     r_prev = None
     x = np.zeros_like(b)
     r = b.copy()
     z = M(r)
     p = z.copy()
     rz = float((r * z).sum())
+    if vectors is not None:
+        vectors.append(z / np.sqrt(rz))
     nb = np.sqrt(float((b * b).sum()))
     for it in range(1, maxit + 1):
         Ap = A(p)
@@ -104,6 +143,10 @@ def cg(A, b, M, rtol, maxit, flexible=False):
         z = M(r)
         rz2 = float((r * z).sum())
         beta = (rz2 - float((r_prev * z).sum())) / rz if flexible else rz2 / rz
+        if coeffs is not None:
+            coeffs.append((a, beta))
+        if vectors is not None:
+            vectors.append(z / np.sqrt(rz2))
         p = z + beta * p
         rz = rz2
     return x, maxit, "capped"
@@ -144,6 +187,57 @@ def ct_inverse(coef, sig, smask, radial, k, deviatoric=False):
         return y * smask
 
     return apply, cell, c3
+
+
+def ct_schwarz(C, smask, cell, pen, weighted=False):
+    """An additive Schwarz inverse of C plus the pressure curvature ``pen`` (a cell
+    array): ``sum over the cells with curvature of R_c^T D M_c^-1 D R_c``, M_c the
+    restriction of C to a cell's patch (its three normal stresses and its twelve edges),
+    the pressure curvature added to its normal block; ``weighted``: D = 1/2 on the edges
+    (each lies in up to four patches), else 1. C is probed (period 3 on each axis, per
+    stress component); its entries couple unknowns within one index. Returns the inverse
+    as a function on stress arrays (0 on unknowns no patch holds)."""
+    from taichi_vp.layout import CELL_EDGES
+    shape = smask.shape[:3]
+    idx = np.indices(shape)
+    resp = {}
+    for comp in range(6):
+        for col in np.ndindex(3, 3, 3):
+            e = np.zeros(smask.shape)
+            sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
+            e[..., comp] = sel
+            resp[comp, col] = C(e * smask)
+    slots = [(s, (0, 0, 0)) for s in range(3)] + \
+        [(s, o) for s in range(3, 6) for o in CELL_EDGES[s]]
+    cells = np.argwhere(cell)
+    nc, ns = len(cells), len(slots)
+    J = [cells + np.array(o) for _, o in slots]            # each slot's index, per cell
+    valid = np.stack([smask[j[:, 0], j[:, 1], j[:, 2], s] for j, (s, _) in zip(J, slots)], 1)
+    M = np.zeros((nc, ns, ns))
+    for b, (sb, _) in enumerate(slots):
+        jb = J[b]
+        cls = [tuple(v) for v in (jb % 3)]
+        for a, (sa, _) in enumerate(slots):
+            ja = J[a]
+            M[:, a, b] = [resp[sb, c][i, j_, l, sa] for c, (i, j_, l) in zip(cls, ja)]
+    Pn = np.outer(np.ones(3), np.ones(3)) / 3.0         # E E^T
+    M[:, :3, :3] += pen[cells[:, 0], cells[:, 1], cells[:, 2]][:, None, None] * Pn
+    vm = valid[:, :, None] & valid[:, None, :]
+    M = np.where(vm, M, 0.0) + np.where(~valid, 1.0, 0.0)[:, :, None] * np.eye(ns)
+    Minv = np.linalg.inv(M)
+    D = np.where(np.arange(ns) < 3, 1.0, 0.5 if weighted else 1.0)
+    Minv = Minv * (D[:, None] * D[None, :])
+
+    def apply(x):
+        xs = np.stack([x[j[:, 0], j[:, 1], j[:, 2], s] for j, (s, _) in zip(J, slots)], 1)
+        ys = np.einsum("cab,cb->ca", Minv, np.where(valid, xs, 0.0)) * valid
+        y = np.zeros_like(x)
+        for a, (sa, _) in enumerate(slots):
+            j = J[a]
+            np.add.at(y, (j[:, 0], j[:, 1], j[:, 2], np.full(nc, sa)), ys[:, a])
+        return y * smask
+
+    return apply
 
 
 def minres(K, b, Minv, maxit, done):
@@ -206,7 +300,7 @@ def fgmres(K, b, Pinv, maxit, done, weight=None):
     return x, its, "converged" if ok else ("capped" if its >= maxit else "breakdown")
 
 
-def face_matrix(A, fmask):
+def face_matrix(A, fmask, reach=1):
     """The face operator A (a function on face arrays) as a sparse matrix on the active
     faces, by probing: a face's row reaches faces at most one index away along each axis
     (through the stresses of its two cells and four edges of each family), so faces three
@@ -222,14 +316,15 @@ def face_matrix(A, fmask):
     rows, cols, vals = [], [], []
     idx = np.indices(fmask.shape[:3])
     for c0 in range(fmask.shape[-1]):
-        for col in np.ndindex(3, 3, 3):
+        m = 2 * reach + 1                 # (reach: how far a row reaches along an axis)
+        for col in np.ndindex(m, m, m):
             e = np.zeros(fmask.shape)
-            sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
+            sel = (idx[0] % m == col[0]) & (idx[1] % m == col[1]) & (idx[2] % m == col[2])
             e[..., c0][sel] = 1.0
             e *= fmask
             y = A(e)[fmask]
-            d = (np.array(col)[None, :] - R) % 3
-            d = np.where(d == 2, -1, d)
+            d = (np.array(col)[None, :] - R) % m
+            d = np.where(d > reach, d - m, d)
             F = R + d
             ok = np.all((F >= 0) & (F < shape[None, :]), axis=1) & (y != 0.0)
             src = np.full(nf, -1, np.int64)
@@ -506,18 +601,27 @@ def measure(res, o):
 
     three_field = o.outer == "minres3"
     Ct_inv, cell, c3 = ct_inverse(coef, sig, smask, radial, k, three_field)
+    Ct_block = Ct_inv
+    if o.ct != "block":
+        d_face_ = np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)
+        Ct_inv = ct_schwarz(lambda x: H(x) - B(d_face_ * BT(x)), smask, cell, k * c3,
+                            weighted=o.ct == "schwarz-weighted")
 
     # the preconditioner's face mass: the fractions', or at least mass_floor of a full face
     # (then P approximates H there instead of being exact)
     mass = np.where(fmask, np.maximum(wf, mass_floor) / sdt, 0.0)
     inner = []
 
+    Ct_face = Ct_block if o.a_from_block else Ct_inv
+
     def A(v):
-        return (mass * v + BT(Ct_inv(B(v)))) * fmask
+        return (mass * v + BT(Ct_face(B(v)))) * fmask
 
     V = so.rheology.mubar * dt / (so.density * g.h ** 2)    # the viscous number
     # A assembled (its diagonal preconditions the exact velocity solve)
-    A_sp, coords, comp, faces = face_matrix(A, fmask)
+    A_sp, coords, comp, faces = face_matrix(A, fmask, 1 if Ct_face is Ct_block else 2)
+    if verbose:
+        print(f"    face operator: {len(A_sp.vals) / A_sp.n:.1f} entries a row", flush=True)
     if o.kernel_face_operator:
         # the same operator from the package's stencil kernel (assembled element by element)
         A_k, assemble_s, fop = kernel_face_matrix(so, sdt, fmask, k, radial, faces)
@@ -553,9 +657,13 @@ def measure(res, o):
             A_mg = face_matrix(lambda v: (mass * v + BT(Ct_old(B(v)))) * fmask, fmask)[0]
             if verbose:
                 print(f"    hierarchy from Newton matrix {o.stale} of {len(newton)}")
+        coarse_from = None
+        if o.coarse_from_block and Ct_face is not Ct_block:
+            coarse_from = face_matrix(lambda v: (mass * v + BT(Ct_block(B(v)))) * fmask,
+                                      fmask)[0]
         hier = Hierarchy(A_mg, coords, comp, nu=nu, block=block, rigid=rigid, modes=modes,
                          linear=interp == "linear", smoother=smoother, coarsest=coarsest,
-                         surface_neumann=surface_neumann)
+                         surface_neumann=surface_neumann, coarse_from=coarse_from)
         if o.kernel_face_operator and o.stale is None:
             if surface_neumann and interp == "linear" and mass_floor == 0.0:
                 kernel_levels(so, fop, hier)
@@ -607,6 +715,8 @@ def measure(res, o):
             dd = A_sp.diag
             print("    slow mode: x.Ax / x.Dx =", float(x @ (A_sp @ x)) / float(x @ (dd * x)))
         if verbose:
+            print("    entries a row by level: " + ", ".join(
+                f"{len(lv[0].vals) / lv[0].n:.0f}" for lv in hier.levels), flush=True)
             print(f"    face multigrid: levels {hier.sizes}, setup {setup_s:.1f} s, "
                   f"V-cycle contraction {rho:.3f}", flush=True)
             for lv, pt in enumerate(hier.patches):
@@ -635,11 +745,30 @@ def measure(res, o):
             inner.append(its)
             return v
 
+    if not o.exact_stress:
+        stress_solve = Ct_inv
+    else:
+        # the stress block C + k c3 E E^T solved exactly (CG with Ct, off the bare cells);
+        # the face operator stays A = M/dt + B^T Ct^-1 B
+        d_face = np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)
+
+        def c11(s):
+            s = np.where(bare, 0.0, s)
+            y = H(s) - B(d_face * BT(s))
+            y[..., :3] += (k * c3 * (s[..., :3] @ E))[..., None] * E
+            return np.where(bare, 0.0, y)
+
+        def stress_solve(r):
+            x, its, _ = cg(c11, np.where(bare, 0.0, r), Ct_inv, 1e-10, 5000)
+            exact_its.append(its)
+            return x
+    exact_its = []
+
     def factorization(r_s, r_u):
         """P^-1 (r_s, r_u), P = [[Ct, B], [B^T, -M/dt]] by its block factorization, A^-1
         by the velocity solve (Jacobi on the bare cells): (stress part, velocity part)."""
-        u = inner_solve(BT(Ct_inv(r_s)) - r_u)
-        return Ct_inv(r_s - B(u)) + np.where(bare, pinv * r_s, 0.0), u
+        u = inner_solve(BT(stress_solve(r_s)) - r_u)
+        return stress_solve(r_s - B(u)) + np.where(bare, pinv * r_s, 0.0), u
 
     def woodbury(r):
         """The Woodbury preconditioner of H: the factorization's stress part at r_u = 0."""
@@ -663,7 +792,40 @@ def measure(res, o):
             Ct_inv=Ct_inv, inner_solve=inner_solve, bare=bare, pinv=pinv, pressure=pressure,
             pen=(k * c3) if o.exact_c11 else None)
     else:
-        _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200, flexible=inner_kind == "mgcg")
+        lanczos = [] if o.ritz else None
+        lvec = [] if o.ritz else None
+        _, n_w, s_w = cg(H, rhs, woodbury, rtol, 200, flexible=inner_kind == "mgcg",
+                         coeffs=lanczos, vectors=lvec)
+        if lanczos:
+            lo, hi, x_lo, x_hi = ritz_extremes(lanczos, lvec)
+            print(f"    Ritz values of P^-1 H after {len(lanczos)} iterations: {lo:.3e} to "
+                  f"{hi:.3e}, ratio {hi / lo:.3g}", flush=True)
+            d_face = np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)
+            wc = g.w_cell.to_numpy()
+            for name, th, x in (("lowest", lo, x_lo), ("highest", hi, x_hi)):
+                xHx = float((x * H(x)).sum())
+                bt = BT(x)
+                xbdb = float((bt * d_face * bt).sum())
+                pen = float((k * c3 * (x[..., :3] @ E) ** 2 * cell).sum())
+                xPx = xHx / th
+                en = (x ** 2).sum(axis=-1)
+                en_p = ((x[..., :3] @ E) ** 2)
+                rigid_cell = cell & (coef[..., 1] == 0.0)
+                surf = (wc > 0.0) & (wc < 1.0)
+                print(f"    {name} mode ({th:.3f}): of x.Px, the pressure term {pen / xPx:.2f},"
+                      f" B D B^T {xbdb / xPx:.2f}; of |x|^2, pressures "
+                      f"{en_p.sum() / en.sum():.2f}, in cut cells {en[surf].sum() / en.sum():.2f}"
+                      f", in cells without f'' {en[rigid_cell].sum() / en.sum():.2f}",
+                      flush=True)
+            if o.ritz_jacobi:
+                jl = []
+                cg(H, rhs, lambda r: pinv * r, rtol, 5000, coeffs=jl)
+                lo, hi = ritz_extremes(jl)
+                print(f"    Jacobi's Ritz values after {len(jl)} iterations: {lo:.3e} to "
+                      f"{hi:.3e}, ratio {hi / lo:.3g}", flush=True)
+    if exact_its:
+        print(f"    exact stress block: CG with Ct, {np.mean(exact_its):.0f} iterations a "
+              f"solve (at most {max(exact_its)})", flush=True)
     return dict(res=res, listed=int(so.n_act), rho=rho, jacobi=n_j, jacobi_state=s_j, woodbury=n_w,
                 woodbury_state=s_w, inner=int(np.mean(inner)) if inner else 0, V=V)
 
@@ -755,7 +917,8 @@ def _saddle_solve(H, B, BT, mass, sdt, wf, smask, fmask, rhs, rtol, inner, verbo
         res = float(np.linalg.norm((rhs - H(s))[smask])) / nb
         its.append(res)
         if verbose:
-            print(f"    outer {len(its)}: stress residual {res:.2e}, inner {inner[-1]}",
+            last = inner[-1] if inner else 0
+            print(f"    outer {len(its)}: stress residual {res:.2e}, inner {last}",
                   flush=True)
         return res <= rtol
 
@@ -906,6 +1069,22 @@ def main(argv=None):
     ap.add_argument("--exact-c11", action="store_true",
                     help="minres: the stress block of the preconditioner solved exactly "
                          "(C plus the pressure curvature, by CG with Ct), not Ct alone")
+    ap.add_argument("--ritz", action="store_true",
+                    help="outer cg: print the extremes of P^-1 H's spectrum from the CG's "
+                    "Lanczos coefficients (converge far: --rtol 1e-8)")
+    ap.add_argument("--ritz-jacobi", action="store_true",
+                    help="with --ritz: Jacobi's too")
+    ap.add_argument("--ct", choices=("block", "schwarz", "schwarz-weighted"), default="block",
+                    help="Ct^-1: each cell's normal block and each edge alone (the package's), "
+                    "or an additive Schwarz over each cell's normals and twelve edges")
+    ap.add_argument("--a-from-block", action="store_true",
+                    help="with --ct schwarz...: the face operator still from the block Ct")
+    ap.add_argument("--coarse-from-block", action="store_true",
+                    help="with --ct schwarz... and --inner mg: the coarse levels from the block "
+                    "Ct's face operator, the finest level the Schwarz one")
+    ap.add_argument("--exact-stress", action="store_true",
+                    help="gmres: the factorization's stress solves exact (C plus the "
+                    "pressure curvature, by CG with Ct), the face operator still Ct's")
     ap.add_argument("--weighted", action="store_true",
                     help="gmres: minimize the residual weighted by the inverse diagonals of "
                          "H (stress rows) and of the face operator (velocity rows)")
