@@ -40,6 +40,24 @@ from .layout import EDGE_CELLS, PAD, STRAIN_STENCIL
 from . import operators as ops
 
 CT_ENTRIES = 9          # a listed index's Ct^-1: the cell's symmetric 3x3 block, 3 edges
+
+# Ct's pressure curvature chosen from the viscous number (``k="auto"``): see auto_k
+K_MAX = 0.1             # the best measured on the Bingham slump (viscous numbers 30-120)
+V_REF = 10.0            # below this viscous number k falls in proportion
+K_MIN = 1e-3            # a floor (not measured: keeps Ct^-1 finite as V -> 0)
+
+
+def auto_k(viscous_number: float) -> float:
+    """Ct's pressure curvature for a viscous number ``V = mubar dt / (rho h^2)``:
+    ``K_MAX min(1, V / V_REF)``, at least ``K_MIN``.
+
+    What limits the preconditioner at a low viscous number is the pressure curvature
+    itself: its lowest mode is a pressure, whose true curvature (``B dt M^-1 B^T``) scales
+    with V while Ct's is k (docs/performance.md). A k in proportion to V keeps that ratio,
+    and the face operator's grad-div term (``1 / (k c3)``) at the same multiple of its
+    mass term. Measured: k = 0.1 at the slump's V = 30-120 (against 0.03), 0.01 at the
+    sphere's V = 0.8-1.6 (against 0.03 and 0.1)."""
+    return min(K_MAX, max(K_MIN, K_MAX * float(viscous_number) / V_REF))
 _SYM = ((0, 3, 4), (3, 1, 5), (4, 5, 2))   # the 3x3 block's entries in the 6 stored
 
 
@@ -93,16 +111,21 @@ class Level(NamedTuple):
 class FaceOperator:
     """``Ct^-1`` and the stencil of ``A = M/dt + B^T Ct^-1 B`` on a grid's listed indices.
 
-    k: the pressure curvature over the deviatoric one in Ct (> 0; 0.1 measured best in
-    docs/performance.md); radial: the share of the potential's radial curvature kept."""
+    k: the pressure curvature over the deviatoric one in Ct (> 0), or ``"auto"``: chosen at
+    each setup from the viscous number (:func:`auto_k`); ``k_used`` holds the last one.
+    radial: the share of the potential's radial curvature kept."""
 
-    def __init__(self, grid, k: float = 0.1, radial: float = 1.0):
-        if not (k > 0.0):
-            raise ValueError(f"the pressure curvature k must be > 0, got {k!r}")
+    def __init__(self, grid, k: "float | str" = "auto", radial: float = 1.0):
+        if isinstance(k, str):
+            if k != "auto":
+                raise ValueError(f"the pressure curvature k must be > 0 or 'auto', got {k!r}")
+        elif not (k > 0.0):
+            raise ValueError(f"the pressure curvature k must be > 0 or 'auto', got {k!r}")
         if not (0.0 <= radial <= 1.0):
             raise ValueError(f"radial must lie in [0, 1], got {radial!r}")
         self.grid = grid
-        self.k = float(k)
+        self.k = None if k == "auto" else float(k)     # None: auto
+        self.k_used = None
         self.radial = float(radial)
         self.slot = ti.ndarray(ti.i32, grid.storage)   # listed position of an index, -1 off
         self.lookup = ti.ndarray(ti.i32, (3, 3, 27))
@@ -128,8 +151,12 @@ class FaceOperator:
         self._reserve(n)
         self.n = n
         serial = bool(solver.serial_kernels())
+        k = self.k
+        if k is None:
+            k = auto_k(solver.rheology.mubar * sdt / g.h ** 2)
+        self.k_used = k
         _slots(solver.act, n, self.slot)
-        _ct_inverse(solver.act, n, solver.sigma, solver.coef, g.w_stress, self.ct, self.k,
+        _ct_inverse(solver.act, n, solver.sigma, solver.coef, g.w_stress, self.ct, k,
                     self.radial, serial)
         _assemble(solver.act, n, self.slot, self.lookup, self.ct, g.w_stress, g.w_face,
                   g.walls_vec, self.stencil, 1.0 / g.h, 1.0 / sdt, serial)

@@ -49,8 +49,9 @@ class Saddle:
     preconditioners' interface (:mod:`taichi_vp.precond`) plus ``solve``, which the Newton
     driver calls instead of CG. ``apply`` (the solver's fallback direction) is Jacobi's.
 
-    k, radial: Ct's pressure curvature and radial share (FaceOperator); nu, coarse_nu,
-    coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per velocity solve (each on
+    k, radial: Ct's pressure curvature (a number, or "auto": from the viscous number at
+    each setup, :func:`taichi_vp.face_operator.auto_k`) and radial share (FaceOperator);
+    nu, coarse_nu, coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per velocity solve (each on
     the last one's residual); restart: GMRES iterations between restarts;
     cg_first: Jacobi CG iterations tried first (0: none). A Newton system that CG solves
     within them costs no hierarchy; one it does not goes on by GMRES from CG's residual
@@ -60,7 +61,7 @@ class Saddle:
 
     name = "saddle"
 
-    def __init__(self, grid, k: float = 0.1, radial: float = 1.0, nu: int = 2,
+    def __init__(self, grid, k: "float | str" = "auto", radial: float = 1.0, nu: int = 2,
                  coarse_nu: "int | None" = 1, coarsest: int = 400, restart: int = 40,
                  cg_first: int = 100, cycles: int = 1):
         if any(grid.walls.periodic(d) for d in range(3)):

@@ -1,4 +1,5 @@
-"""The saddle preconditioner's options against Jacobi on the paper's Bingham slump.
+"""The saddle preconditioner's options against Jacobi on the paper's Bingham slump (or,
+``--scene sphere``, its Newtonian falling sphere; an even ``--res``).
 
     python tools/bench_saddle.py --res 50 --t-end 0.1 --repeats 2 \
         --variant jacobi --variant saddle --variant saddle:coarse_nu=2 \
@@ -28,19 +29,23 @@ def parse_variant(text):
     kw = {}
     for item in filter(None, opts.split(",")):
         k, _, v = item.partition("=")
-        kw[k] = int(v) if v.lstrip("-").isdigit() else float(v)
+        try:
+            kw[k] = int(v) if v.lstrip("-").isdigit() else float(v)
+        except ValueError:
+            kw[k] = v                          # (a word, such as k=auto)
     if kw and name != "saddle":
         raise SystemExit(f"options are for the saddle preconditioner only: {text!r}")
     return name, kw
 
 
-def run(res, t_end, name, kw):
-    """The slump to t_end with preconditioner ``name`` (Saddle options kw): (stress solve
-    time, Newton, Krylov, hierarchies built)."""
+def run(res, t_end, name, kw, scene="slump"):
+    """The scene (the Bingham slump, or the Newtonian sphere) to t_end with preconditioner
+    ``name`` (Saddle options kw): (stress solve time, Newton, Krylov, hierarchies built,
+    the range of Ct's pressure curvature over the steps' last setups, or None)."""
     import taichi_vp as vp
     from taichi_vp import precond as pc
     from taichi_vp.saddle import Saddle
-    from taichi_vp.scenes import slump_test
+    from taichi_vp.scenes import falling_sphere, slump_test
     from taichi_vp.simulation import scene_solver
 
     made = []
@@ -52,23 +57,29 @@ def run(res, t_end, name, kw):
     keep = pc.PRECONDITIONERS["saddle"]
     pc.PRECONDITIONERS["saddle"] = factory
     try:
-        sim = vp.Simulation(slump_test.build("bingham", res, t_end, t_end,
-                                             solver=scene_solver(preconditioner=name)))
+        module, fluid = ((slump_test, "bingham") if scene == "slump"
+                         else (falling_sphere, "newtonian"))
+        sim = vp.Simulation(module.build(fluid, res, t_end, t_end,
+                                         solver=scene_solver(preconditioner=name)))
         newton = krylov = 0
+        ks = []
         while sim.t < t_end - 1e-12:
             st = sim.step()
             newton += st.newton
             krylov += st.cg
+            if made and made[-1].face.k_used is not None:
+                ks.append(made[-1].face.k_used)
     finally:
         pc.PRECONDITIONERS["saddle"] = keep
     return (sim.totals.time["stress_solve"], newton, krylov,
-            sum(p.setups for p in made))
+            sum(p.setups for p in made), (min(ks), max(ks)) if ks else None)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--res", type=int, default=50)
     ap.add_argument("--t-end", type=float, default=0.1)
+    ap.add_argument("--scene", choices=("slump", "sphere"), default="slump")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--variant", action="append", default=None,
                     help="jacobi, multigrid or saddle[:name=value,...] (repeatable)")
@@ -78,27 +89,30 @@ def main(argv=None):
     import taichi_vp as vp
     vp.init("cpu", "f64")
     for name, kw in variants:                  # compile outside the timings
-        run(min(args.res, 16), 0.02, name, kw)
+        run(min(args.res, 16), 0.02, name, kw, args.scene)
     rows = {i: [] for i in range(len(variants))}
     for rep in range(args.repeats):
         for i, (name, kw) in enumerate(variants):
-            rows[i].append(run(args.res, args.t_end, name, kw))
-            t, n, k, s = rows[i][-1]
+            rows[i].append(run(args.res, args.t_end, name, kw, args.scene))
+            t, n, k, s, kr = rows[i][-1]
             print(f"  {rep} {name} {kw}: solve {t:.2f} s, Newton {n}, Krylov {k}, "
-                  f"hierarchies {s}", flush=True)
+                  f"hierarchies {s}, k {kr}", flush=True)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                             capture_output=True, text=True).stdout.strip()
-    lines = [f"`python tools/bench_saddle.py --res {args.res} --t-end {args.t_end} "
+    lines = [f"`python tools/bench_saddle.py --scene {args.scene} --res {args.res} "
+             f"--t-end {args.t_end} "
              f"--repeats {args.repeats}` at `{commit}` on {platform.node()} "
              f"({os.cpu_count()} cores), CPU, f64.", "",
              "| variant | stress solve (s, median) | Newton | Krylov | Krylov / Newton | "
-             "hierarchies |", "|---|---|---|---|---|---|"]
+             "hierarchies | Ct's k |", "|---|---|---|---|---|---|---|"]
     for i, (name, kw) in enumerate(variants):
         t = statistics.median(r[0] for r in rows[i])
-        _, n, k, s = rows[i][0]
+        _, n, k, s, kr = rows[i][0]
         opts = ", ".join(f"{a}={b}" for a, b in kw.items())
+        kt = "" if kr is None else (f"{kr[0]:.3g}" if kr[0] == kr[1]
+                                    else f"{kr[0]:.3g}-{kr[1]:.3g}")
         lines.append(f"| {name}{' (' + opts + ')' if opts else ''} | {t:.2f} | {n} | {k} | "
-                     f"{k / max(n, 1):.1f} | {s} |")
+                     f"{k / max(n, 1):.1f} | {s} | {kt} |")
     text = "\n".join(lines)
     print(text)
     if args.out:
