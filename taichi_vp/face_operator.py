@@ -55,8 +55,9 @@ def auto_k(viscous_number: float) -> float:
     itself: its lowest mode is a pressure, whose true curvature (``B dt M^-1 B^T``) scales
     with V while Ct's is k (docs/performance.md). A k in proportion to V keeps that ratio,
     and the face operator's grad-div term (``1 / (k c3)``) at the same multiple of its
-    mass term. Measured: k = 0.1 at the slump's V = 30-120 (against 0.03), 0.01 at the
-    sphere's V = 0.8-1.6 (against 0.03 and 0.1)."""
+    mass term. Measured (docs/performance.md): 0.1 is the best at the slump's V = 30-160
+    (against 0.03); on the Newtonian sphere (V = 0.4-1.9) this rule's 0.004-0.019 needs
+    5.0-6.7 GMRES iterations a Newton step against 7.4-11.1 with 0.1."""
     return min(K_MAX, max(K_MIN, K_MAX * float(viscous_number) / V_REF))
 _SYM = ((0, 3, 4), (3, 1, 5), (4, 5, 2))   # the 3x3 block's entries in the 6 stored
 

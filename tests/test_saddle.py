@@ -4,12 +4,15 @@ velocities, preconditioned by the block factorization with the face multigrid.
 What must hold: the saddle product's Schur complement is the Newton matrix; the block
 factorization solves its velocity row exactly when the V-cycle is exact; the GMRES
 direction meets the residual the Newton driver asks and is CG's direction; a whole solve
-reaches the same stresses as Jacobi CG in fewer Krylov iterations; bad input is refused."""
+reaches the same stresses as Jacobi CG in fewer Krylov iterations; Ct's pressure
+curvature follows the viscous number, and at a low one that saves iterations; bad input is
+refused."""
 
 import numpy as np
 import pytest
 
 import taichi_vp as vp
+from taichi_vp import face_operator as fo
 from taichi_vp import saddle as sd
 from taichi_vp.saddle import Saddle
 from taichi_vp.stress_solve import SolverOptions
@@ -234,13 +237,44 @@ def test_cg_first_is_jacobi_when_cg_suffices_and_gmres_finishes_when_not():
     assert info_s.cg_iterations < info_j.cg_iterations / 2, (info_s, info_j)
 
 
+def test_pressure_curvature_follows_the_viscous_number():
+    """k = "auto" (the default) is 0.1 from the viscous number 10 up (the slump's 30-160)
+    and falls in proportion below. On a Newtonian block at V = 1, where the lowest mode of
+    the preconditioned Newton matrix is a pressure, it gives the same direction as
+    k = 0.1 in fewer GMRES iterations (velocity solved exactly: the preconditioner's own
+    effect)."""
+    assert fo.auto_k(30.0) == fo.auto_k(10.0) == 0.1
+    assert fo.auto_k(1.0) == pytest.approx(0.01) and fo.auto_k(1e-9) == fo.K_MIN
+    grid = _block_grid(np.random.default_rng(5))
+    solver = vp.StressSolver(grid, vp.newtonian(200.0), RHO, SolverOptions(tol=1e-2))
+    assert _gravity_step(grid, solver).converged
+    sdt = DT / RHO
+    assert 200.0 * sdt / grid.h ** 2 == pytest.approx(1.0)
+    grad = solver.grad.to_numpy()
+    gnorm = float(np.linalg.norm(grad[grid.w_stress.to_numpy() > 0]))
+    runs = {}
+    for k in ("auto", 0.1):
+        solver.precond = Saddle(grid, k=k, coarsest=100000, cg_first=0)
+        solver.precond.prepare(solver, sdt)
+        solver.dirn.fill(0)
+        its, ok = solver._newton_direction(sdt, 1.0 / grid.h, 1e-8 * gnorm, 5000)
+        assert ok
+        runs[k] = (its, solver.dirn.to_numpy(), solver.precond.face.k_used)
+    assert runs["auto"][2] == pytest.approx(0.01) and runs[0.1][2] == 0.1
+    assert runs["auto"][0] < 0.8 * runs[0.1][0], (runs["auto"][0], runs[0.1][0])
+    d = runs[0.1][1]
+    assert np.abs(runs["auto"][1] - d).max() <= 1e-5 * np.abs(d).max()
+    solver.precond = pc.make("jacobi", solver)
+
+
 def test_bad_input_is_a_clear_error():
     grid = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip", x="periodic"))
     with pytest.raises(ValueError, match="periodic"):
         vp.StressSolver(grid, vp.bingham(6000.0, 30.0), RHO,
                         SolverOptions(preconditioner="saddle"))
     walls = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip"))
-    for bad in (dict(restart=0), dict(cg_first=-1), dict(restart=2.5), dict(cycles=0)):
+    for bad in (dict(restart=0), dict(cg_first=-1), dict(restart=2.5), dict(cycles=0),
+                dict(k="automatic"), dict(k=-0.1)):
         with pytest.raises(ValueError):
             Saddle(walls, **bad)
     with pytest.raises(ValueError, match="preconditioner"):

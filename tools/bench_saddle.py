@@ -41,7 +41,8 @@ def parse_variant(text):
 def run(res, t_end, name, kw, scene="slump"):
     """The scene (the Bingham slump, or the Newtonian sphere) to t_end with preconditioner
     ``name`` (Saddle options kw): (stress solve time, Newton, Krylov, hierarchies built,
-    the range of Ct's pressure curvature over the steps' last setups, or None)."""
+    the range of Ct's pressure curvature over the steps' last setups or None, the mean
+    count of fluid cells over the steps)."""
     import taichi_vp as vp
     from taichi_vp import precond as pc
     from taichi_vp.saddle import Saddle
@@ -62,9 +63,10 @@ def run(res, t_end, name, kw, scene="slump"):
         sim = vp.Simulation(module.build(fluid, res, t_end, t_end,
                                          solver=scene_solver(preconditioner=name)))
         newton = krylov = 0
-        ks = []
+        ks, cells = [], []
         while sim.t < t_end - 1e-12:
             st = sim.step()
+            cells.append(int((sim.fractions() > 0).sum()))
             newton += st.newton
             krylov += st.cg
             if made and made[-1].face.k_used is not None:
@@ -72,7 +74,8 @@ def run(res, t_end, name, kw, scene="slump"):
     finally:
         pc.PRECONDITIONERS["saddle"] = keep
     return (sim.totals.time["stress_solve"], newton, krylov,
-            sum(p.setups for p in made), (min(ks), max(ks)) if ks else None)
+            sum(p.setups for p in made), (min(ks), max(ks)) if ks else None,
+            sum(cells) / max(len(cells), 1))
 
 
 def main(argv=None):
@@ -94,9 +97,9 @@ def main(argv=None):
     for rep in range(args.repeats):
         for i, (name, kw) in enumerate(variants):
             rows[i].append(run(args.res, args.t_end, name, kw, args.scene))
-            t, n, k, s, kr = rows[i][-1]
+            t, n, k, s, kr, fc = rows[i][-1]
             print(f"  {rep} {name} {kw}: solve {t:.2f} s, Newton {n}, Krylov {k}, "
-                  f"hierarchies {s}, k {kr}", flush=True)
+                  f"hierarchies {s}, k {kr}, fluid cells {fc:.0f}", flush=True)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                             capture_output=True, text=True).stdout.strip()
     lines = [f"`python tools/bench_saddle.py --scene {args.scene} --res {args.res} "
@@ -104,15 +107,15 @@ def main(argv=None):
              f"--repeats {args.repeats}` at `{commit}` on {platform.node()} "
              f"({os.cpu_count()} cores), CPU, f64.", "",
              "| variant | stress solve (s, median) | Newton | Krylov | Krylov / Newton | "
-             "hierarchies | Ct's k |", "|---|---|---|---|---|---|---|"]
+             "hierarchies | Ct's k | fluid cells (mean) |", "|---|---|---|---|---|---|---|---|"]
     for i, (name, kw) in enumerate(variants):
         t = statistics.median(r[0] for r in rows[i])
-        _, n, k, s, kr = rows[i][0]
+        _, n, k, s, kr, fc = rows[i][0]
         opts = ", ".join(f"{a}={b}" for a, b in kw.items())
         kt = "" if kr is None else (f"{kr[0]:.3g}" if kr[0] == kr[1]
                                     else f"{kr[0]:.3g}-{kr[1]:.3g}")
         lines.append(f"| {name}{' (' + opts + ')' if opts else ''} | {t:.2f} | {n} | {k} | "
-                     f"{k / max(n, 1):.1f} | {s} | {kt} |")
+                     f"{k / max(n, 1):.1f} | {s} | {kt} | {fc:.0f} |")
     text = "\n".join(lines)
     print(text)
     if args.out:
