@@ -63,8 +63,10 @@ Where the count grows from (the spectrum of ``P^-1 H``), with ``--outer cg --inn
   cells without ``f''``; ``--ritz-jacobi``: Jacobi's extremes too;
 * ``--ct schwarz-weighted`` (or ``schwarz``): ``Ct^-1`` replaced by an additive Schwarz
   inverse of C over each cell's patch (its three normal stresses and twelve edges, each
-  edge weighted 1/2, or 1), so that the normal-shear coupling is kept; the face operator
-  follows (its rows reach two indices: probed with period 5), unless ``--a-from-block``;
+  edge weighted 1/2, or 1), so that the normal-shear coupling is kept; ``--ct
+  index-blocks``: block Jacobi over each storage index's six stresses instead; the face
+  operator follows (probed with period 5), unless ``--a-from-block``; with ``--inner mg``,
+  ``--coarse-from-block`` makes its coarse levels from the block Ct's face operator;
 * ``--exact-stress`` (``--outer gmres``): the factorization's stress solves exact, the
   face operator still the block ``Ct``'s.
 
@@ -236,6 +238,40 @@ def ct_schwarz(C, smask, cell, pen, weighted=False):
             j = J[a]
             np.add.at(y, (j[:, 0], j[:, 1], j[:, 2], np.full(nc, sa)), ys[:, a])
         return y * smask
+
+    return apply
+
+
+def ct_index_blocks(C, smask, cell, pen):
+    """Block Jacobi of C plus the pressure curvature ``pen`` over the storage indices: each
+    index's six stresses (its cell's three normal stresses and the three edges stored with
+    it) as one block, so that a cell's normal-shear coupling to those three edges, and
+    theirs to one another, are kept (a partition: no overlap). C is probed as in
+    :func:`ct_schwarz`. Returns the inverse as a function on stress arrays."""
+    shape = smask.shape[:3]
+    idx = np.indices(shape)
+    M = np.zeros(shape + (6, 6))
+    for comp in range(6):
+        for col in np.ndindex(3, 3, 3):
+            e = np.zeros(smask.shape)
+            sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
+            e[..., comp] = sel
+            M[sel, :, comp] = C(e * smask)[sel]
+    M[..., :3, :3] += pen[..., None, None] * np.ones((3, 3)) / 3.0 * cell[..., None, None]
+    vm = smask[..., :, None] & smask[..., None, :]
+    M = np.where(vm, M, 0.0) + np.where(~smask, 1.0, 0.0)[..., :, None] * np.eye(6)
+    # a listed cell without curvature has no normal block: none inverted (as in Ct)
+    bare = smask[..., 0] & ~cell
+    M[bare, :3, :] = 0.0
+    M[bare, :, :3] = 0.0
+    M[bare, :3, :3] = np.eye(3)
+    Minv = np.linalg.inv(M)
+    keep = smask.copy()
+    keep[bare, :3] = False
+
+    def apply(x):
+        y = np.einsum("...ab,...b->...a", Minv, np.where(keep, x, 0.0))
+        return np.where(keep, y, 0.0)
 
     return apply
 
@@ -604,8 +640,11 @@ def measure(res, o):
     Ct_block = Ct_inv
     if o.ct != "block":
         d_face_ = np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)
-        Ct_inv = ct_schwarz(lambda x: H(x) - B(d_face_ * BT(x)), smask, cell, k * c3,
-                            weighted=o.ct == "schwarz-weighted")
+        C_ = lambda x: H(x) - B(d_face_ * BT(x))  # noqa: E731
+        if o.ct == "index-blocks":
+            Ct_inv = ct_index_blocks(C_, smask, cell, k * c3)
+        else:
+            Ct_inv = ct_schwarz(C_, smask, cell, k * c3, weighted=o.ct == "schwarz-weighted")
 
     # the preconditioner's face mass: the fractions', or at least mass_floor of a full face
     # (then P approximates H there instead of being exact)
@@ -1074,7 +1113,8 @@ def main(argv=None):
                     "Lanczos coefficients (converge far: --rtol 1e-8)")
     ap.add_argument("--ritz-jacobi", action="store_true",
                     help="with --ritz: Jacobi's too")
-    ap.add_argument("--ct", choices=("block", "schwarz", "schwarz-weighted"), default="block",
+    ap.add_argument("--ct", choices=("block", "index-blocks", "schwarz", "schwarz-weighted"),
+                    default="block",
                     help="Ct^-1: each cell's normal block and each edge alone (the package's), "
                     "or an additive Schwarz over each cell's normals and twelve edges")
     ap.add_argument("--a-from-block", action="store_true",
