@@ -191,24 +191,29 @@ def ct_inverse(coef, sig, smask, radial, k, deviatoric=False):
     return apply, cell, c3
 
 
+def _stress_probes(C, smask):
+    """C (a function on stress arrays) probed with period 3 along each axis, one stress
+    component at a time: yields (component, colour, the indices probed, C of the probe).
+    C's entries couple unknowns within one index, so a probe's response at an unknown
+    comes from the one probed index within reach."""
+    idx = np.indices(smask.shape[:3])
+    for comp in range(6):
+        for col in np.ndindex(3, 3, 3):
+            sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
+            e = np.zeros(smask.shape)
+            e[..., comp] = sel
+            yield comp, col, sel, C(e * smask)
+
+
 def ct_schwarz(C, smask, cell, pen, weighted=False):
     """An additive Schwarz inverse of C plus the pressure curvature ``pen`` (a cell
     array): ``sum over the cells with curvature of R_c^T D M_c^-1 D R_c``, M_c the
     restriction of C to a cell's patch (its three normal stresses and its twelve edges),
     the pressure curvature added to its normal block; ``weighted``: D = 1/2 on the edges
-    (each lies in up to four patches), else 1. C is probed (period 3 on each axis, per
-    stress component); its entries couple unknowns within one index. Returns the inverse
-    as a function on stress arrays (0 on unknowns no patch holds)."""
+    (each lies in up to four patches), else 1. C is probed (:func:`_stress_probes`).
+    Returns the inverse as a function on stress arrays (0 on unknowns no patch holds)."""
     from taichi_vp.layout import CELL_EDGES
-    shape = smask.shape[:3]
-    idx = np.indices(shape)
-    resp = {}
-    for comp in range(6):
-        for col in np.ndindex(3, 3, 3):
-            e = np.zeros(smask.shape)
-            sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
-            e[..., comp] = sel
-            resp[comp, col] = C(e * smask)
+    resp = {(comp, col): y for comp, col, _, y in _stress_probes(C, smask)}
     slots = [(s, (0, 0, 0)) for s in range(3)] + \
         [(s, o) for s in range(3, 6) for o in CELL_EDGES[s]]
     cells = np.argwhere(cell)
@@ -246,17 +251,11 @@ def ct_index_blocks(C, smask, cell, pen):
     """Block Jacobi of C plus the pressure curvature ``pen`` over the storage indices: each
     index's six stresses (its cell's three normal stresses and the three edges stored with
     it) as one block, so that a cell's normal-shear coupling to those three edges, and
-    theirs to one another, are kept (a partition: no overlap). C is probed as in
-    :func:`ct_schwarz`. Returns the inverse as a function on stress arrays."""
-    shape = smask.shape[:3]
-    idx = np.indices(shape)
-    M = np.zeros(shape + (6, 6))
-    for comp in range(6):
-        for col in np.ndindex(3, 3, 3):
-            e = np.zeros(smask.shape)
-            sel = (idx[0] % 3 == col[0]) & (idx[1] % 3 == col[1]) & (idx[2] % 3 == col[2])
-            e[..., comp] = sel
-            M[sel, :, comp] = C(e * smask)[sel]
+    theirs to one another, are kept (a partition: no overlap). C is probed
+    (:func:`_stress_probes`). Returns the inverse as a function on stress arrays."""
+    M = np.zeros(smask.shape[:3] + (6, 6))
+    for comp, _, sel, y in _stress_probes(C, smask):
+        M[sel, :, comp] = y[sel]
     M[..., :3, :3] += pen[..., None, None] * np.ones((3, 3)) / 3.0 * cell[..., None, None]
     vm = smask[..., :, None] & smask[..., None, :]
     M = np.where(vm, M, 0.0) + np.where(~smask, 1.0, 0.0)[..., :, None] * np.eye(6)
@@ -1116,7 +1115,8 @@ def main(argv=None):
     ap.add_argument("--ct", choices=("block", "index-blocks", "schwarz", "schwarz-weighted"),
                     default="block",
                     help="Ct^-1: each cell's normal block and each edge alone (the package's), "
-                    "or an additive Schwarz over each cell's normals and twelve edges")
+                    "block Jacobi over each storage index's six stresses, or an additive "
+                    "Schwarz over each cell's normals and twelve edges")
     ap.add_argument("--a-from-block", action="store_true",
                     help="with --ct schwarz...: the face operator still from the block Ct")
     ap.add_argument("--coarse-from-block", action="store_true",
