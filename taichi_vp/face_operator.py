@@ -31,6 +31,8 @@ the fluid, not the box. ``setup`` reads the solver's current coefficients and st
 keeps nothing else between calls.
 """
 
+import math
+import numbers
 from typing import NamedTuple
 
 import taichi as ti
@@ -40,9 +42,10 @@ from .layout import EDGE_CELLS, PAD, STRAIN_STENCIL
 from . import operators as ops
 
 CT_ENTRIES = 9          # a listed index's Ct^-1: the cell's symmetric 3x3 block, 3 edges
+_SYM = ((0, 3, 4), (3, 1, 5), (4, 5, 2))   # the 3x3 block's entries in the 6 stored
 
 # Ct's pressure curvature chosen from the viscous number (``k="auto"``): see auto_k
-K_MAX = 0.1             # the best measured on the Bingham slump (viscous numbers 30-120)
+K_MAX = 0.1             # the best measured on the Bingham slump (viscous numbers 30-160)
 V_REF = 10.0            # below this viscous number k falls in proportion
 K_MIN = 1e-3            # a floor (not measured: keeps Ct^-1 finite as V -> 0)
 
@@ -58,8 +61,10 @@ def auto_k(viscous_number: float) -> float:
     mass term. Measured (docs/performance.md): 0.1 is the best at the slump's V = 30-160
     (against 0.03); on the Newtonian sphere (V = 0.4-1.9) this rule's 0.004-0.019 needs
     5.0-6.7 GMRES iterations a Newton step against 7.4-11.1 with 0.1."""
-    return min(K_MAX, max(K_MIN, K_MAX * float(viscous_number) / V_REF))
-_SYM = ((0, 3, 4), (3, 1, 5), (4, 5, 2))   # the 3x3 block's entries in the 6 stored
+    v = float(viscous_number)
+    if not (math.isfinite(v) and v > 0.0):
+        raise ValueError(f"the viscous number must be finite and > 0, got {viscous_number!r}")
+    return min(K_MAX, max(K_MIN, K_MAX * v / V_REF))
 
 
 def _face_stencil():
@@ -109,6 +114,12 @@ class Level(NamedTuple):
     walls: object
 
 
+def _positive_finite(x) -> bool:
+    """x is a real number (not a bool), finite and > 0."""
+    return (isinstance(x, numbers.Real) and not isinstance(x, bool)
+            and math.isfinite(x) and x > 0.0)
+
+
 class FaceOperator:
     """``Ct^-1`` and the stencil of ``A = M/dt + B^T Ct^-1 B`` on a grid's listed indices.
 
@@ -117,11 +128,9 @@ class FaceOperator:
     radial: the share of the potential's radial curvature kept."""
 
     def __init__(self, grid, k: "float | str" = "auto", radial: float = 1.0):
-        if isinstance(k, str):
-            if k != "auto":
-                raise ValueError(f"the pressure curvature k must be > 0 or 'auto', got {k!r}")
-        elif not (k > 0.0):
-            raise ValueError(f"the pressure curvature k must be > 0 or 'auto', got {k!r}")
+        if not (k == "auto" if isinstance(k, str) else _positive_finite(k)):
+            raise ValueError(f"the pressure curvature k must be a finite number > 0 or "
+                             f"'auto', got {k!r}")
         if not (0.0 <= radial <= 1.0):
             raise ValueError(f"radial must lie in [0, 1], got {radial!r}")
         self.grid = grid

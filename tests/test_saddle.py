@@ -245,6 +245,10 @@ def test_pressure_curvature_follows_the_viscous_number():
     effect)."""
     assert fo.auto_k(30.0) == fo.auto_k(10.0) == 0.1
     assert fo.auto_k(1.0) == pytest.approx(0.01) and fo.auto_k(1e-9) == fo.K_MIN
+    assert fo.auto_k(5.0) == pytest.approx(0.5 * fo.auto_k(10.0))
+    for bad in (float("nan"), 0.0, -5.0, float("inf")):
+        with pytest.raises(ValueError, match="viscous number"):
+            fo.auto_k(bad)
     grid = _block_grid(np.random.default_rng(5))
     solver = vp.StressSolver(grid, vp.newtonian(200.0), RHO, SolverOptions(tol=1e-2))
     assert _gravity_step(grid, solver).converged
@@ -253,8 +257,9 @@ def test_pressure_curvature_follows_the_viscous_number():
     grad = solver.grad.to_numpy()
     gnorm = float(np.linalg.norm(grad[grid.w_stress.to_numpy() > 0]))
     runs = {}
-    for k in ("auto", 0.1):
-        solver.precond = Saddle(grid, k=k, coarsest=100000, cg_first=0)
+    for k in ("auto", 0.1):      # ("auto": the default, so not passed)
+        kw = {} if k == "auto" else dict(k=k)
+        solver.precond = Saddle(grid, coarsest=100000, cg_first=0, **kw)
         solver.precond.prepare(solver, sdt)
         solver.dirn.fill(0)
         its, ok = solver._newton_direction(sdt, 1.0 / grid.h, 1e-8 * gnorm, 5000)
@@ -274,7 +279,8 @@ def test_bad_input_is_a_clear_error():
                         SolverOptions(preconditioner="saddle"))
     walls = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip"))
     for bad in (dict(restart=0), dict(cg_first=-1), dict(restart=2.5), dict(cycles=0),
-                dict(k="automatic"), dict(k=-0.1)):
+                dict(k="automatic"), dict(k=-0.1), dict(k=True), dict(k=float("nan")),
+                dict(k=float("inf")), dict(k=None)):
         with pytest.raises(ValueError):
             Saddle(walls, **bad)
     with pytest.raises(ValueError, match="preconditioner"):

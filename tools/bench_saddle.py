@@ -41,8 +41,8 @@ def parse_variant(text):
 def run(res, t_end, name, kw, scene="slump"):
     """The scene (the Bingham slump, or the Newtonian sphere) to t_end with preconditioner
     ``name`` (Saddle options kw): (stress solve time, Newton, Krylov, hierarchies built,
-    the range of Ct's pressure curvature over the steps' last setups or None, the mean
-    count of fluid cells over the steps)."""
+    the range of Ct's pressure curvature over the last setup of each step that built a
+    hierarchy or None, the mean count of fluid cells over the steps)."""
     import taichi_vp as vp
     from taichi_vp import precond as pc
     from taichi_vp.saddle import Saddle
@@ -64,12 +64,15 @@ def run(res, t_end, name, kw, scene="slump"):
                                          solver=scene_solver(preconditioner=name)))
         newton = krylov = 0
         ks, cells = [], []
+        built = 0
         while sim.t < t_end - 1e-12:
             st = sim.step()
             cells.append(int((sim.fractions() > 0).sum()))
             newton += st.newton
             krylov += st.cg
-            if made and made[-1].face.k_used is not None:
+            total = sum(p.setups for p in made)
+            if total > built:                         # (a step that built a hierarchy)
+                built = total
                 ks.append(made[-1].face.k_used)
     finally:
         pc.PRECONDITIONERS["saddle"] = keep

@@ -337,11 +337,12 @@ def fgmres(K, b, Pinv, maxit, done, weight=None):
 
 def face_matrix(A, fmask, reach=1):
     """The face operator A (a function on face arrays) as a sparse matrix on the active
-    faces, by probing: a face's row reaches faces at most one index away along each axis
-    (through the stresses of its two cells and four edges of each family), so faces three
-    apart along every axis never share a row. (The same holds for H on the stress
-    unknowns: ``fmask`` may have any number of components.) Returns (matrix, logical indices of the
-    faces, their component, the mask that flattens a face array onto them)."""
+    faces, by probing: a face's row reaches faces at most ``reach`` indices away along each
+    axis (one with the block Ct: through the stresses of its two cells and four edges of
+    each family; two with the Schwarz Ct's patches), so faces ``2 reach + 1`` apart along
+    every axis never share a row. (The same holds for H on the stress unknowns: ``fmask``
+    may have any number of components.) Returns (matrix, logical indices of the faces,
+    their component, the mask that flattens a face array onto them)."""
     where = np.argwhere(fmask)                      # (i, j, k, c), C order = fmask order
     nf = len(where)
     ids = -np.ones(fmask.shape, np.int64)
@@ -1148,6 +1149,17 @@ def main(argv=None):
     ap.add_argument("--radial", type=float, default=1.0,
                     help="the share of the potential's radial curvature kept in Ct")
     args = ap.parse_args(argv)
+    misuse = [(args.ritz and args.outer != "cg", "--ritz needs --outer cg"),
+              (args.ritz and args.inner == "mgcg",
+               "--ritz needs a fixed preconditioner (flexible CG has no Lanczos matrix)"),
+              (args.a_from_block and args.ct == "block",
+               "--a-from-block needs --ct other than block"),
+              (args.coarse_from_block and (args.ct == "block" or args.inner == "cg"),
+               "--coarse-from-block needs --ct other than block and --inner mg or mgcg"),
+              (args.exact_stress and args.outer != "gmres", "--exact-stress needs --outer gmres")]
+    for bad, why in misuse:
+        if bad:
+            ap.error(why)
     if args.spectrum:
         rows = [spectrum(r, args.t, args.local) for r in args.res]
         print(f"\nD^-1/2 H D^-1/2 at {args.t} s (D: H's diagonal)\n")
