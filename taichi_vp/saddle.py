@@ -51,8 +51,8 @@ class Saddle:
 
     k, radial: Ct's pressure curvature (a number, or "auto": from the viscous number at
     each setup, :func:`taichi_vp.face_operator.auto_k`) and radial share (FaceOperator);
-    nu, coarse_nu, coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per velocity solve (each on
-    the last one's residual); restart: GMRES iterations between restarts;
+    nu, coarse_nu, coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per velocity
+    solve (each on the last one's residual); restart: GMRES iterations between restarts;
     cg_first: Jacobi CG iterations tried first (0: none). A Newton system that CG solves
     within them costs no hierarchy; one it does not goes on by GMRES from CG's residual
     (the hierarchy is built only then), so an easy direction costs what Jacobi's does and a

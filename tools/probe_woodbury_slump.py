@@ -213,7 +213,9 @@ def ct_schwarz(C, smask, cell, pen, weighted=False):
     (each lies in up to four patches), else 1. C is probed (:func:`_stress_probes`).
     Returns the inverse as a function on stress arrays (0 on unknowns no patch holds)."""
     from taichi_vp.layout import CELL_EDGES
-    resp = {(comp, col): y for comp, col, _, y in _stress_probes(C, smask)}
+    resp = np.zeros((6, 3, 3, 3) + smask.shape)       # [component, colour] -> C of the probe
+    for comp, col, _, y in _stress_probes(C, smask):
+        resp[(comp,) + col] = y
     slots = [(s, (0, 0, 0)) for s in range(3)] + \
         [(s, o) for s in range(3, 6) for o in CELL_EDGES[s]]
     cells = np.argwhere(cell)
@@ -222,11 +224,10 @@ def ct_schwarz(C, smask, cell, pen, weighted=False):
     valid = np.stack([smask[j[:, 0], j[:, 1], j[:, 2], s] for j, (s, _) in zip(J, slots)], 1)
     M = np.zeros((nc, ns, ns))
     for b, (sb, _) in enumerate(slots):
-        jb = J[b]
-        cls = [tuple(v) for v in (jb % 3)]
+        cb = J[b] % 3                                      # slot b's colour, per cell
         for a, (sa, _) in enumerate(slots):
             ja = J[a]
-            M[:, a, b] = [resp[sb, c][i, j_, l, sa] for c, (i, j_, l) in zip(cls, ja)]
+            M[:, a, b] = resp[sb, cb[:, 0], cb[:, 1], cb[:, 2], ja[:, 0], ja[:, 1], ja[:, 2], sa]
     Pn = np.outer(np.ones(3), np.ones(3)) / 3.0         # E E^T
     M[:, :3, :3] += pen[cells[:, 0], cells[:, 1], cells[:, 2]][:, None, None] * Pn
     vm = valid[:, :, None] & valid[:, None, :]
