@@ -100,21 +100,27 @@ def surface_mesh(phi: np.ndarray, origin, h: float, point_data=None, symmetry=()
     return surf
 
 
+def write_triangles(path: str, points, triangles, point_data=None, cell_data=None) -> None:
+    """A triangle mesh as VTK (``cell_data``: one array per triangle, by name)."""
+    import meshio
+
+    tmp = path[:-4] + ".tmp.vtu"
+    meshio.Mesh(np.asarray(points, dtype=float), [("triangle", np.asarray(triangles))],
+                point_data=point_data or {},
+                cell_data={k: [np.asarray(v)] for k, v in (cell_data or {}).items()}
+                ).write(tmp, binary=True)
+    _replace(tmp, path)
+
+
 def write_surface(path: str, phi: np.ndarray, origin, h: float, point_data=None,
                   symmetry=(), box=None) -> bool:
     """The surface as a VTK triangle mesh with its point data; False (nothing written) if
     there is no surface."""
-    import meshio
-
     surf = surface_mesh(phi, origin, h, point_data, symmetry, box)
     if surf is None:
         return False
-    tri = surf.faces.reshape(-1, 4)[:, 1:]
     data = {k: np.asarray(surf.point_data[k]) for k in surf.point_data.keys() if k != "phi"}
-    tmp = path[:-4] + ".tmp.vtu"
-    meshio.Mesh(np.asarray(surf.points, dtype=float), [("triangle", tri)],
-                point_data=data).write(tmp, binary=True)
-    _replace(tmp, path)
+    write_triangles(path, surf.points, surf.faces.reshape(-1, 4)[:, 1:], point_data=data)
     return True
 
 
@@ -147,21 +153,15 @@ def solids_mesh(solids, t: float, h: float, symmetry=(), box=None):
     return mesh if isinstance(mesh, pv.PolyData) else mesh.extract_surface()
 
 
-def write_solids(path: str, solids, t: float, h: float, symmetry=(), box=None) -> bool:
-    """The solids' surfaces at time t as a VTK triangle mesh; False if none is present."""
-    import meshio
-
+def solids_arrays(solids, t: float, h: float, symmetry=(), box=None):
+    """The solids' surfaces at time t as (points, triangles, solid index per triangle);
+    None if none is present."""
     mesh = solids_mesh(solids, t, h, symmetry, box)
     if mesh is None:
-        return False
+        return None
     mesh = mesh.triangulate()
-    tri = mesh.faces.reshape(-1, 4)[:, 1:]
-    tmp = path[:-4] + ".tmp.vtu"
-    meshio.Mesh(np.asarray(mesh.points, dtype=float), [("triangle", tri)],
-                cell_data={"solid": [np.asarray(mesh.cell_data["solid"])]}
-                ).write(tmp, binary=True)
-    _replace(tmp, path)
-    return True
+    return (np.asarray(mesh.points, dtype=float), mesh.faces.reshape(-1, 4)[:, 1:].copy(),
+            np.asarray(mesh.cell_data["solid"]).copy())
 
 
 def write_cell_fields(path: str, origin, h: float, fields: dict, keep: np.ndarray) -> None:
@@ -221,7 +221,8 @@ def load_checkpoint(path: str):
 
 
 class History:
-    """A CSV file written row by row (flushed, so a crash keeps what was measured)."""
+    """A CSV file written row by row (each row on disk when :meth:`add` returns, so a crash
+    keeps what was measured). Holds no open file: it can be sent to the frame writer."""
 
     def __init__(self, path: str, columns, keep_rows: int = 0):
         """``keep_rows``: keep that many rows of an existing file (a resumed run)."""
@@ -231,18 +232,14 @@ class History:
         if keep_rows and os.path.exists(path):
             with open(path, newline="") as f:
                 kept = list(csv.reader(f))[1:keep_rows + 1]
-        self._f = open(path, "w", newline="")
-        self._w = csv.writer(self._f)
-        self._w.writerow(self.columns)
-        self._w.writerows(kept)
-        self._f.flush()
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(self.columns)
+            w.writerows(kept)
 
     def add(self, row: dict) -> None:
-        self._w.writerow([_fmt(row.get(c)) for c in self.columns])
-        self._f.flush()
-
-    def close(self) -> None:
-        self._f.close()
+        with open(self.path, "a", newline="") as f:
+            csv.writer(f).writerow([_fmt(row.get(c)) for c in self.columns])
 
 
 def read_history(path: str) -> list:

@@ -28,9 +28,8 @@ import numpy as np
 import taichi as ti
 
 from . import backend
-from .output import (History, read_history, write_json, write_particles, write_surface,
-                     write_solids,
-                     write_cell_fields, write_pvd, save_checkpoint, load_checkpoint)
+from . import frames as frame_files
+from .output import History, read_history, write_json, load_checkpoint
 from .simulation import Scene, Simulation
 
 BASE_COLUMNS = ("frame", "t_s", "step", "dt_s", "fluid_volume_m3", "kinetic_energy_J",
@@ -41,7 +40,8 @@ PARTS = ("particles", "surface", "fields")
 def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         quiet: bool = False, extra_summary: "dict | None" = None, resume: bool = False,
         stop_after_frame: "int | None" = None, surfaces: "bool | None" = None,
-        until_rest: "tuple[float, int] | None" = None, summarize=None) -> dict:
+        until_rest: "tuple[float, int] | None" = None, summarize=None,
+        frames_beside: "bool | None" = None) -> dict:
     """Run ``scene`` to its end time. ``measure(sim) -> dict`` adds columns to the history
     and final values to the summary; ``on_frame(sim, frame)`` is called at every frame
     (particles and grid fields are readable from ``sim``). ``resume``: continue from
@@ -53,7 +53,10 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     summary says ``stopped_at_rest`` and ``rest_time_s``, the first of those frames.
     ``summarize(rows) -> dict``: more summary values from the frames' rows (each the
     history's columns, t_s first), e.g. the time a spread reached 500 mm.
-    Returns the summary."""
+    ``frames_beside``: write the frames in a second process while the run goes on
+    (:mod:`taichi_vp.frames`; the same files); default where this process has two cores.
+    A frame's files are on disk once the next frame is reached and when ``run`` returns
+    or raises, not yet when ``on_frame`` is called. Returns the summary."""
     if until_rest is not None:
         speed, count = until_rest
         if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
@@ -123,6 +126,10 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     n_frames = max(1, math.ceil(scene.t_end / scene.frame_dt - 1e-9))
     progress = _Progress(scene, quiet)
     row = None
+    writer = frame_files.FrameWriter(frame_files.beside_by_default()
+                                     if frames_beside is None else frames_beside)
+    if resume:
+        writer.written = frame
 
     def write_frame():
         last = sim.last
@@ -136,15 +143,8 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         r.update(measure(sim) if measure else {})
         t0 = time.perf_counter()
         if out is not None:
-            _write_frame_files(sim, frames_dir, frame, surfaces)
-            write_pvd(os.path.join(out, "series.pvd"),
-                      [(k * scene.frame_dt if k < n_frames else scene.t_end, part,
-                        f"frames/{part}_{k:04d}.vtu")
-                       for k in range(frame + 1) for part in parts
-                       if part != "solids" or os.path.exists(
-                           os.path.join(frames_dir, f"solids_{k:04d}.vtu"))])
-            history.add(r)
-            save_checkpoint(ckpt, sim.state(), frame)
+            writer.put(frame_files.gather(sim, frame, out, surfaces, parts, n_frames,
+                                          history, r))
         rows.append(r)
         if on_frame is not None:
             on_frame(sim, frame)
@@ -173,20 +173,21 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
                 progress.step(sim)
             frame = k
             row = write_frame()
+        t0 = time.perf_counter()
+        writer.flush()                  # every frame whole on disk before the summary
+        sim.totals.time["output"] += time.perf_counter() - t0
     except BaseException as err:
         progress.close()
-        summary.update(_totals(sim, t_start))
+        writer.flush(raise_errors=False)      # what was gathered is written all the same
+        summary.update(_totals(sim, t_start), **_writer_summary(writer))
         summary["status"] = "failed"
         summary["error"] = f"{type(err).__name__}: {err}"
-        summary["last_frame"] = frame
+        summary["last_frame"] = writer.written if out is not None else frame
         if out is not None:
             write_json(os.path.join(out, "summary.json"), summary)
         raise
-    finally:
-        if history is not None:
-            history.close()
     progress.close()
-    summary.update(_totals(sim, t_start))
+    summary.update(_totals(sim, t_start), **_writer_summary(writer))
     finished = sim.t >= scene.t_end - 1e-12 * max(1.0, scene.t_end)
     rest = at_rest()
     summary["status"] = "finished" if finished or rest else "stopped"
@@ -216,26 +217,6 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     if out is not None:
         write_json(os.path.join(out, "summary.json"), summary)
     return summary
-
-
-def _write_frame_files(sim: Simulation, frames_dir: str, frame: int, surfaces: bool) -> None:
-    sc = sim.scene
-    fields = sim.cell_fields()
-    origin = sim.window_origin()
-    write_particles(os.path.join(frames_dir, f"particles_{frame:04d}.vtu"), sim.positions(),
-                    sim.velocities())
-    if surfaces:
-        write_surface(os.path.join(frames_dir, f"surface_{frame:04d}.vtu"), sim.phi(),
-                      origin, sim.h, {"speed_m_s": fields["speed_m_s"],
-                                      "f_sqrtJ2_Pa_s": fields["f_sqrtJ2_Pa_s"]},
-                      sc.symmetry, sc.box)
-    write_cell_fields(os.path.join(frames_dir, f"fields_{frame:04d}.vtu"), origin, sim.h,
-                      fields, fields["fluid_fraction"] > 0)
-    if surfaces and sc.solids:
-        path = os.path.join(frames_dir, f"solids_{frame:04d}.vtu")
-        if not write_solids(path, sc.solids, sim.t, sim.h, sc.symmetry, sc.box) and \
-                os.path.exists(path):
-            os.remove(path)                  # (a resumed run: no solid at this frame now)
 
 
 class _Progress:
@@ -296,6 +277,11 @@ def _totals(sim: Simulation, t_start: float) -> dict:
         "time_split_s": dict(tot.time),
         "t_reached_s": sim.t,
     }
+
+
+def _writer_summary(writer) -> dict:
+    return {"frame_writer": "second process" if writer.beside else "this process",
+            "frame_writer_busy_s": writer.busy_s}
 
 
 def _short(v):
@@ -380,6 +366,9 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
     p.add_argument("--quiet", action="store_true", help="no progress bar or frame lines")
     p.add_argument("--no-surfaces", action="store_true",
                    help="skip the phi = 0 surface frames (skipped anyway without PyVista)")
+    p.add_argument("--inline-frames", action="store_true",
+                   help="write the frames in the run's process (default: in a second "
+                        "process beside the run, where there are two cores; the same files)")
     return p
 
 
@@ -533,7 +522,8 @@ def scene_main(parser, argv, make_scene, measure, default_out: str, summarize=No
     try:
         summary = run(scene, out, measure=measure, quiet=args.quiet, resume=bool(resume),
                       surfaces=False if args.no_surfaces else None, until_rest=until_rest,
-                      summarize=summarize)
+                      summarize=summarize,
+                      frames_beside=False if getattr(args, "inline_frames", False) else None)
     except KeyboardInterrupt:
         sys.exit(f"error: interrupted; the frames written so far are whole; continue with "
                  f"--resume {out}")

@@ -25,13 +25,14 @@ FLUIDS = ("newtonian", "bingham", "dilatant", "pseudoplastic")
 SPLITS = ("advection", "surface", "body_force", "stress_solve", "extrapolation", "output")
 
 
-def run_scene(script, fluid, res, t_end, extra=(), root=ROOT):
+def run_scene(script, fluid, res, t_end, extra=(), root=ROOT, frames=8):
     """Run ``root``/scenes/``script`` in a fresh process (``root``: this tree or another
-    checkout, with its own taichi_vp); returns its summary."""
+    checkout, with its own taichi_vp) with ``frames`` frames after the first (None: the
+    script's own frame interval); returns its summary."""
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, os.path.join(root, "scenes", script), "--fluid", fluid,
                "--res", str(res), "--t-end", str(t_end), "--out", out, "--quiet",
-               "--frame-dt", str(t_end / 8), *extra]
+               *(() if frames is None else ("--frame-dt", str(t_end / frames))), *extra]
         t0 = time.perf_counter()
         c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         done = subprocess.run(cmd, capture_output=True, text=True,
@@ -47,6 +48,7 @@ def run_scene(script, fluid, res, t_end, extra=(), root=ROOT):
         summary["largest_volume_drift"] = max(abs(v / vols[0] - 1) for v in vols)
     summary["process_wall_s"] = wall
     # CPU time (user + system) of the whole process over its wall time: cores kept busy
+    # (its own children included, the frame writer: the script waits for it at its exit)
     summary["process_cpu_s"] = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
     return summary
 

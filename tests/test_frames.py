@@ -1,0 +1,89 @@
+"""Frames written beside the run (taichi_vp.frames): the same files as written in the run's
+process, a frame that cannot be written fails the run with the frames before it whole, and a
+writer process that dies costs no frame."""
+
+import filecmp
+import json
+import os
+
+import numpy as np
+import pytest
+
+import taichi_vp as vp
+from taichi_vp import frames, output
+from taichi_vp.scenes import load as load_scene
+
+slump = load_scene("slump")
+
+
+def _scene():
+    return slump.build("bingham", res=12, t_end=0.12, frame_dt=0.04)
+
+
+def _same_outputs(a, b):
+    """Every file of run directory ``a`` is in ``b`` with the same content (the checkpoint's
+    arrays but its timers; the summaries are not compared)."""
+    names = sorted(os.path.relpath(os.path.join(r, f), a) for r, _, fs in os.walk(a)
+                   for f in fs)
+    assert names == sorted(os.path.relpath(os.path.join(r, f), b) for r, _, fs in os.walk(b)
+                           for f in fs)
+    for name in names:
+        p, q = os.path.join(a, name), os.path.join(b, name)
+        if name.endswith(".npz"):
+            with np.load(p) as za, np.load(q) as zb:
+                assert za.files == zb.files
+                for k in za.files:
+                    if k != "times":
+                        assert np.array_equal(za[k], zb[k]), (name, k)
+        elif name != "summary.json":
+            assert filecmp.cmp(p, q, shallow=False), name
+    return names
+
+
+def test_frames_beside_the_run_are_the_frames_written_inline(tmp_path):
+    inline = vp.run(_scene(), str(tmp_path / "inline"), measure=slump.measure, quiet=True,
+                    frames_beside=False)
+    beside = vp.run(_scene(), str(tmp_path / "beside"), measure=slump.measure, quiet=True,
+                    frames_beside=True)
+    assert inline["frame_writer"] == "this process"
+    assert beside["frame_writer"] == "second process" and beside["frame_writer_busy_s"] > 0
+    for key in ("steps", "cg_iterations_total", "slump_mm", "fluid_volume_final_m3"):
+        assert beside[key] == inline[key], key
+    names = _same_outputs(str(tmp_path / "inline"), str(tmp_path / "beside"))
+    assert {f"frames/{p}_{k:04d}.vtu" for p in ("particles", "surface", "fields")
+            for k in range(4)} <= set(names)
+    assert not [n for n in names if ".tmp" in n]
+
+
+def test_a_frame_that_cannot_be_written_fails_the_run_after_the_frames_before(tmp_path):
+    out = tmp_path / "run"
+    (out / "frames" / "particles_0002.vtu").mkdir(parents=True)   # (a file cannot go there)
+    with pytest.raises(OSError) as err:
+        vp.run(_scene(), str(out), quiet=True, frames_beside=True)
+    assert "while writing frame 2 in the writer process" in "".join(
+        getattr(err.value, "__notes__", []))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["last_frame"] == 1
+    # what is on disk is whole and consistent: the checkpoint and the history stop at 1
+    assert output.load_checkpoint(str(out / "checkpoint.npz"))[1] == 1
+    assert [r["frame"] for r in output.read_history(str(out / "history.csv"))] == [0, 1]
+    assert not (out / "frames" / "fields_0002.vtu").exists()
+    assert (out / "frames" / "fields_0001.vtu").exists()
+
+
+def test_a_writer_process_that_dies_costs_no_frame(tmp_path, capfd):
+    def kill(sim, frame):
+        if frame == 1:
+            frames._worker().proc.kill()
+
+    summary = vp.run(_scene(), str(tmp_path / "killed"), measure=slump.measure, quiet=True,
+                     frames_beside=True, on_frame=kill)
+    assert summary["status"] == "finished" and summary["frame_writer"] == "this process"
+    assert "frame writer process stopped" in capfd.readouterr().err
+    vp.run(_scene(), str(tmp_path / "inline"), measure=slump.measure, quiet=True,
+           frames_beside=False)
+    _same_outputs(str(tmp_path / "inline"), str(tmp_path / "killed"))
+    # and the next run starts a writer process again
+    again = vp.run(_scene(), str(tmp_path / "again"), quiet=True, frames_beside=True,
+                   stop_after_frame=1)
+    assert again["frame_writer"] == "second process"
