@@ -4,25 +4,32 @@ A frame is every file a run writes at a frame time: the particles, the surface, 
 fields and the solids (``frames/*_NNNN.vtu``), the ParaView collection, the history row and
 the checkpoint. :func:`gather` reads what they need from the simulation into plain arrays
 (the only part that touches Taichi); :func:`write` writes them, in that order, so a
-checkpoint on disk never names a frame whose files are not whole.
+checkpoint on disk never names a frame whose files are not whole (and writing a frame again
+gives the same files: the history keeps one row per frame).
 
 :class:`FrameWriter` writes the frames in the order they come, either in the run's own
-process or, where the machine has a second core, in a writer process beside it (the files
+process or, where the process has a second core, in a writer process beside it (the files
 are the same, byte for byte): the zlib compression of the particles, the marching cubes of
 the surface and the file writes, 6-17 % of a paper run's time, then run on the core the
 stress solve leaves idle. One frame at a time is on its way: the run waits for the writer
-only if it is still on the frame before when the next one is ready, and at the run's end. Nothing is lost on a crash: a run that fails or is interrupted
-waits for the frames it gathered (the writer ignores Ctrl-C); a run killed outright leaves
-the writer to finish what it was sent; if the writer process dies, the run writes the
-frames it had sent itself and goes on without it.
+only if it is still on the frame before when the next one is ready, and at the run's end.
 
-The writer process (``python -c 'from taichi_vp.frames import serve; serve()'``) is started
-by the first run that needs it and serves every later run of the same process (a sweep, a
-test session); it holds nothing between frames but its imported modules.
+Nothing is lost on a crash: a run that fails or is interrupted waits for the frame on its
+way (the writer runs in its own session, so a Ctrl-C at the terminal does not reach it); a
+run killed outright leaves the writer to finish what it was sent. Whatever goes wrong with
+the writer process (it dies, its answer cannot be read, it is another ``taichi_vp`` than
+the run's, a frame cannot be sent to it), it is stopped and the run writes the frame itself
+and the rest of its frames too. ``TAICHI_VP_FRAMES=inline`` (or ``beside``) overrides the
+choice made from the core count.
+
+The writer process (``python -c`` with the run's ``sys.path``, then :func:`serve`) is
+started by the first run that needs it and serves every later run of the same process (a
+test session, a notebook); it holds nothing between frames but its imported modules.
 """
 
 import atexit
 import dataclasses
+import json
 import os
 import pickle
 import queue
@@ -104,67 +111,108 @@ def write(f: Frame) -> None:
                for k in range(f.frame + 1) for part in f.parts
                if part != "solids" or os.path.exists(name("solids", k))])
     if f.history is not None:
-        f.history.add(f.row)
+        f.history.add(f.row, index=f.frame)
     save_checkpoint(os.path.join(f.out, "checkpoint.npz"), f.state, f.frame)
 
 
 def beside_by_default() -> bool:
-    """Whether a run writes its frames in a second process when not told: where this
-    process may run on two cores or more."""
+    """Whether a run writes its frames in a second process when not told: as
+    ``TAICHI_VP_FRAMES`` says (``inline`` or ``beside``), else where this process may run
+    on two cores or more."""
+    said = os.environ.get("TAICHI_VP_FRAMES", "").strip().lower()
+    if said in ("inline", "beside"):
+        return said == "beside"
+    if said:
+        raise ValueError(f"TAICHI_VP_FRAMES must be 'inline' or 'beside', got {said!r}")
     try:
         return len(os.sched_getaffinity(0)) >= 2
     except AttributeError:                       # (no sched_getaffinity: not Linux)
         return (os.cpu_count() or 1) >= 2
 
 
+def _note(err: BaseException, text: str) -> BaseException:
+    """``err`` with ``text`` among its notes (shown under its traceback from Python 3.11)."""
+    err.__notes__ = list(getattr(err, "__notes__", [])) + [text]
+    return err
+
+
 class FrameWriter:
     """Writes one run's frames in the order :meth:`put` gets them; ``beside``: in the
-    writer process (else here). One frame at a time is on its way: :meth:`put` waits for
-    the one before (so an error stops the frames after it) and raises its error, the same
-    exception as written here with its frame named in a note; :meth:`flush` waits until all
-    are on disk. ``busy_s``: the seconds spent writing (here, or in the writer process);
-    ``written``: the last frame written whole (-1: none yet)."""
+    writer process (else here). One frame at a time is on its way: :meth:`put` first
+    waits for the one before, and raises its error (the exception the writing raised, its
+    frame named in a note, the writer's traceback in another), so an error stops the frames
+    after it. :meth:`flush` waits until every frame is on disk. ``busy_s``: the seconds spent
+    writing, here or beside; ``written``: the last frame written whole (-1: none);
+    ``inline_from``: the first frame written here after the writer process failed."""
 
     def __init__(self, beside: bool):
         self.beside = bool(beside)
         self.busy_s = 0.0
         self.written = -1
-        self._sent = None                # the frame on its way to the process
+        self.inline_from = None
+        self._sent = None                # (seq, frame) on its way to the writer process
         self._proc = None
         self._error = None
+
+    def describe(self) -> str:
+        if self.inline_from is not None:
+            return f"second process, then this process from frame {self.inline_from}"
+        return "second process" if self.beside else "this process"
 
     def put(self, frame: Frame) -> None:
         self.flush()
         if self.beside:
             try:
-                if self._proc is None:
-                    self._proc = _worker()
-                self._proc.send(frame)
-                self._sent = frame
-                return
-            except _WriterGone as gone:
-                self._fall_back(gone)
+                data = pickle.dumps(frame, protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception:            # noqa: BLE001 (something of the row's: write here)
+                data = None
+            if data is not None:
+                try:
+                    if self._proc is None:
+                        self._proc = _worker()
+                    seq = self._proc.send(data)
+                    self._sent = (seq, frame)
+                    return
+                except _WriterGone as gone:
+                    self._fall_back(gone, frame.frame)
         self._write_here(frame)
         self._raise()
 
-    def flush(self, raise_errors: bool = True) -> None:
+    def flush(self, raise_errors: bool = True) -> "BaseException | None":
+        """Wait for the frame on its way. Raises the first error of any frame, or, with
+        ``raise_errors=False``, returns it (None if none)."""
         if self._sent is not None:
+            seq, frame = self._sent
             try:
-                frame, seconds, err = self._proc.result()
-                if frame != self._sent.frame:
-                    raise _WriterGone(f"it answered frame {frame} for {self._sent.frame}")
-                self._sent = None
-                self.busy_s += seconds
-                if err is None:
-                    self.written = frame
-                else:
-                    self._note(err, frame, " in the writer process")
+                answer = self._proc.answer(seq)
             except _WriterGone as gone:
-                self._fall_back(gone)
+                self._fall_back(gone, frame.frame)
+                self._sent = None
+                self._write_here(frame)
+            except BaseException:
+                # (a second Ctrl-C while waiting: the writer is stopped, the frame on its
+                # way may be lost, but what is on disk stays consistent)
+                self._sent = None
+                _discard(self._proc)
+                self._proc = None
+                raise
+            else:
+                self._sent = None
+                if answer.unreadable:          # it could not unpickle the frame: write here
+                    self._write_here(frame)
+                else:
+                    self.busy_s += answer.seconds
+                    if answer.error is None:
+                        self.written = frame.frame
+                    else:
+                        self._keep(_note(answer.error, f"(while writing frame {frame.frame} "
+                                                       f"in the writer process)"),
+                                   answer.trace)
         if raise_errors:
             self._raise()
-        else:
-            self._error = None
+            return None
+        err, self._error = self._error, None
+        return err
 
     # -- internals ------------------------------------------------------------------------
     def _write_here(self, frame):
@@ -173,22 +221,22 @@ class FrameWriter:
             write(frame)
             self.written = frame.frame
         except Exception as err:         # noqa: BLE001 (kept, raised by _raise)
-            self._note(err, frame.frame, "")
+            self._keep(_note(err, f"(while writing frame {frame.frame})"), None)
         self.busy_s += time.perf_counter() - t0
 
-    def _fall_back(self, gone) -> None:
-        """The writer process ended: write here what it had not answered, and go on here."""
-        print(f"taichi_vp: the frame writer process stopped ({gone}); this run writes its "
-              f"frames itself from here on", file=sys.stderr)
+    def _fall_back(self, gone, frame: int) -> None:
+        """The writer process failed: stop it, and write every frame here from ``frame``."""
+        print(f"taichi_vp: the frame writer process failed ({gone}); this run writes its "
+              f"frames itself from frame {frame} on", file=sys.stderr)
+        _discard(self._proc)
+        self._proc = None
         self.beside = False
-        frame, self._sent = self._sent, None
-        if frame is not None:
-            self._write_here(frame)
+        self.inline_from = frame
 
-    def _note(self, err, frame: int, where: str) -> None:
+    def _keep(self, err, trace) -> None:
         if self._error is None:
-            if hasattr(err, "add_note"):
-                err.add_note(f"(while writing frame {frame}{where})")
+            if trace:
+                _note(err, "the writer process's traceback:\n" + trace)
             self._error = err
 
     def _raise(self) -> None:
@@ -202,84 +250,139 @@ class _WriterGone(Exception):
     pass
 
 
-_EOF = object()                  # what a reader gets at the end of its stream
+@dataclasses.dataclass
+class _Answer:
+    frame: int
+    seconds: float
+    error: "BaseException | None" = None
+    trace: "str | None" = None
+    unreadable: bool = False             # the writer could not unpickle what it was sent
 
 
-def _send(stream, obj) -> None:
-    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(struct.pack("<Q", len(data)))
+_EOF = object()                          # what a reader gets at the end of its stream
+_HEAD = struct.Struct("<QQ")             # (sequence number, length) before each message
+
+
+def _send(stream, seq: int, data: bytes) -> None:
+    stream.write(_HEAD.pack(seq, len(data)))
     stream.write(data)
     stream.flush()
 
 
-def _recv(stream):
-    """The next object, or ``_EOF`` at the end of the stream."""
-    head = stream.read(8)
-    if len(head) < 8:
-        return _EOF
-    (n,) = struct.unpack("<Q", head)
-    data = stream.read(n)
-    return pickle.loads(data) if len(data) == n else _EOF
-
-
 def _reader(stream, into: queue.Queue) -> None:
-    """Move what arrives on ``stream`` into ``into`` (so neither side's pipe fills up)."""
+    """Put (seq, object) for each message of ``stream`` into ``into`` (so neither side's
+    pipe fills up): the object, or the exception that unpickling it raised; then ``_EOF``."""
     while True:
+        head = stream.read(_HEAD.size)
+        if len(head) < _HEAD.size:
+            break
+        seq, n = _HEAD.unpack(head)
+        data = stream.read(n)
+        if len(data) < n:
+            break
         try:
-            obj = _recv(stream)
-        except Exception as err:        # noqa: BLE001 (a broken stream ends the reader)
-            print(f"taichi_vp: frame writer stream: {err!r}", file=sys.stderr)
-            obj = _EOF
-        into.put(obj)
-        if obj is _EOF:
-            return
+            obj = pickle.loads(data)
+        except Exception as err:         # noqa: BLE001 (a message that cannot be read)
+            obj = _Unreadable(err)
+        into.put((seq, obj))
+    into.put(_EOF)
+
+
+@dataclasses.dataclass
+class _Unreadable:
+    error: BaseException
+
+
+_BOOT = ("import json, sys; sys.path[:] = json.loads(sys.argv[1]); "
+         "from taichi_vp.frames import serve; serve(int(sys.argv[2]))")
+
+
+def _here() -> str:
+    return os.path.realpath(__file__)
 
 
 class _Process:
-    """The writer process, and the thread that reads its answers."""
+    """The writer process (with this process's ``sys.path``, in its own session), and the
+    thread that reads its answers (on a pipe of their own: a stray print of the writer's
+    goes to its stdout, not into them)."""
 
     def __init__(self):
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        path = [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(path),
-               "ENABLE_TAICHI_HEADER_PRINT": "False",
+        r, w = os.pipe()
+        env = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "False",
                "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-c", "from taichi_vp.frames import serve; serve()"],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
-        except OSError as err:
+                [sys.executable, "-c", _BOOT, json.dumps(sys.path), str(w)],
+                stdin=subprocess.PIPE, pass_fds=(w,), env=env,
+                start_new_session=os.name == "posix")
+        except (OSError, ValueError, TypeError) as err:
+            os.close(r)
             raise _WriterGone(f"cannot start it: {err}") from None
+        finally:
+            os.close(w)
+        self.seq = 0
+        self.greeted = False
         self.answers = queue.Queue()
-        threading.Thread(target=_reader, args=(self.proc.stdout, self.answers),
+        threading.Thread(target=_reader, args=(os.fdopen(r, "rb"), self.answers),
                          daemon=True, name="taichi_vp frame answers").start()
 
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def send(self, frame: Frame) -> None:
+    def send(self, data: bytes) -> int:
+        self.seq += 1
         try:
-            _send(self.proc.stdin, frame)
+            _send(self.proc.stdin, self.seq, data)
         except (OSError, ValueError) as err:          # (BrokenPipeError; a closed pipe)
             raise _WriterGone(f"cannot send a frame: {err}") from None
+        return self.seq
 
-    def result(self):
-        """(frame, seconds, error or None) of the next frame it wrote."""
-        got = self.answers.get()
+    def _next(self):
+        while True:                       # (a timeout, so Ctrl-C gets through everywhere)
+            try:
+                got = self.answers.get(timeout=0.5)
+                break
+            except queue.Empty:
+                continue
         if got is _EOF:
             self.answers.put(_EOF)
-            raise _WriterGone(f"exit code {self.proc.wait()}")
+            code = self.proc.poll()
+            raise _WriterGone("it ended" + (f", exit code {code}" if code is not None else
+                                            ": its answers stopped"))
         return got
 
-    def close(self) -> None:
+    def answer(self, seq: int) -> _Answer:
+        """The answer to message ``seq``."""
+        if not self.greeted:
+            _, hello = self._next()
+            if not (isinstance(hello, tuple) and hello[:1] == ("hello",)):
+                raise _WriterGone(f"it did not start as expected: {hello!r}")
+            if hello[1] != _here():
+                raise _WriterGone(f"it runs {hello[1]}, not this run's {_here()}")
+            self.greeted = True
+        got_seq, got = self._next()
+        if isinstance(got, _Unreadable):
+            raise _WriterGone(f"its answer cannot be read: {got.error!r}")
+        if got_seq != seq or not isinstance(got, _Answer):
+            raise _WriterGone(f"it answered message {got_seq} for {seq}")
+        return got
+
+    def close(self, timeout: float) -> None:
         try:
             self.proc.stdin.close()
         except OSError:
             pass
         try:
-            self.proc.wait(timeout=600)
+            self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            self.proc.kill()
+            self.kill()
+
+    def kill(self) -> None:
+        self.proc.kill()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
 
 
 _PROCESS = None
@@ -293,42 +396,58 @@ def _worker() -> _Process:
     return _PROCESS
 
 
+def _discard(proc: "_Process | None") -> None:
+    """Stop ``proc`` (never to be used again)."""
+    global _PROCESS
+    if proc is not None:
+        proc.kill()
+    if _PROCESS is proc:
+        _PROCESS = None
+
+
 @atexit.register
 def _stop() -> None:
     """At exit: let the writer finish what it was sent, and wait for it."""
     if _PROCESS is not None:
-        _PROCESS.close()
+        _PROCESS.close(timeout=120.0)
 
 
-def serve() -> None:
-    """The writer process: write the frames that arrive on stdin, in order; answer each
-    with (frame, seconds, error or None) on stdout; end at the end of stdin."""
+def serve(answers_fd: int) -> None:
+    """The writer process: write the frames that arrive on stdin, in order; answer each on
+    ``answers_fd`` (an :class:`_Answer`, after a first ``("hello", this file)``); end at
+    the end of stdin."""
     import signal
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C: the run decides, we finish
+    signal.signal(signal.SIGINT, signal.SIG_IGN)     # the run decides, the writer finishes
     if hasattr(os, "nice"):
         try:
             os.nice(5)                               # the run's own work comes first
         except OSError:
             pass
-    inp = sys.stdin.buffer
-    out = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)                                    # a stray print goes to stderr
+    out = os.fdopen(answers_fd, "wb")
+    _send(out, 0, pickle.dumps(("hello", _here())))
     frames = queue.Queue()
-    threading.Thread(target=_reader, args=(inp, frames), daemon=True).start()
+    threading.Thread(target=_reader, args=(sys.stdin.buffer, frames), daemon=True).start()
     while True:
-        frame = frames.get()
-        if frame is _EOF:
+        got = frames.get()
+        if got is _EOF:
             break
-        t0 = time.perf_counter()
-        err = None
-        try:
-            write(frame)
-        except Exception as e:          # noqa: BLE001 (sent back to the run)
-            err = e
+        seq, frame = got
+        if isinstance(frame, _Unreadable):
+            answer = _Answer(-1, 0.0, unreadable=True)
+        else:
+            t0 = time.perf_counter()
+            answer = _Answer(frame.frame, 0.0)
             try:
-                pickle.dumps(err)
-            except Exception:            # noqa: BLE001
-                err = RuntimeError("".join(traceback.format_exception_only(type(e), e)))
-        _send(out, (frame.frame, time.perf_counter() - t0, err))
+                write(frame)
+            except Exception as e:      # noqa: BLE001 (sent back to the run)
+                answer.trace = traceback.format_exc()
+                answer.error = e
+                try:
+                    pickle.loads(pickle.dumps(e))
+                except Exception:        # noqa: BLE001 (one that cannot travel: its text)
+                    answer.error = RuntimeError("".join(
+                        traceback.format_exception_only(type(e), e)).strip())
+            answer.seconds = time.perf_counter() - t0
+        _send(out, seq, pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL))
     out.close()

@@ -237,9 +237,21 @@ class History:
             w.writerow(self.columns)
             w.writerows(kept)
 
-    def add(self, row: dict) -> None:
+    def add(self, row: dict, index: "int | None" = None) -> None:
+        """Append ``row``. ``index``: its row number (0: the first), and rows already in the
+        file from there on (a frame written again) are replaced."""
+        line = [_fmt(row.get(c)) for c in self.columns]
+        if index is not None:
+            with open(self.path, newline="") as f:
+                rows = list(csv.reader(f))
+            if len(rows) != index + 1:
+                tmp = self.path + ".tmp"
+                with open(tmp, "w", newline="") as f:
+                    csv.writer(f).writerows(rows[:index + 1] + [line])
+                _replace(tmp, self.path)
+                return
         with open(self.path, "a", newline="") as f:
-            csv.writer(f).writerow([_fmt(row.get(c)) for c in self.columns])
+            csv.writer(f).writerow(line)
 
 
 def read_history(path: str) -> list:

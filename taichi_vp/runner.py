@@ -63,6 +63,7 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
             raise ValueError(f"the rest speed must be > 0 m/s, got {speed!r}")
         if not (isinstance(count, int) and count >= 1):
             raise ValueError(f"the rest frames must be a whole number >= 1, got {count!r}")
+    beside = frame_files.beside_by_default() if frames_beside is None else bool(frames_beside)
     t_start = time.perf_counter()
     if surfaces is None:
         surfaces = importlib.util.find_spec("pyvista") is not None
@@ -126,8 +127,7 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     n_frames = max(1, math.ceil(scene.t_end / scene.frame_dt - 1e-9))
     progress = _Progress(scene, quiet)
     row = None
-    writer = frame_files.FrameWriter(frame_files.beside_by_default()
-                                     if frames_beside is None else frames_beside)
+    writer = frame_files.FrameWriter(beside)
     if resume:
         writer.written = frame
 
@@ -178,16 +178,20 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         sim.totals.time["output"] += time.perf_counter() - t0
     except BaseException as err:
         progress.close()
-        writer.flush(raise_errors=False)      # what was gathered is written all the same
-        summary.update(_totals(sim, t_start), **_writer_summary(writer))
+        lost = writer.flush(raise_errors=False)   # what was gathered is written all the same
+        summary.update(_totals(sim, t_start), **_writer_summary(writer, out))
         summary["status"] = "failed"
         summary["error"] = f"{type(err).__name__}: {err}"
+        if lost is not None and lost is not err:
+            summary["frame_error"] = f"{type(lost).__name__}: {lost}"
+            print(f"taichi_vp: also, a frame was not written: {summary['frame_error']}",
+                  file=sys.stderr)
         summary["last_frame"] = writer.written if out is not None else frame
         if out is not None:
             write_json(os.path.join(out, "summary.json"), summary)
         raise
     progress.close()
-    summary.update(_totals(sim, t_start), **_writer_summary(writer))
+    summary.update(_totals(sim, t_start), **_writer_summary(writer, out))
     finished = sim.t >= scene.t_end - 1e-12 * max(1.0, scene.t_end)
     rest = at_rest()
     summary["status"] = "finished" if finished or rest else "stopped"
@@ -279,8 +283,8 @@ def _totals(sim: Simulation, t_start: float) -> dict:
     }
 
 
-def _writer_summary(writer) -> dict:
-    return {"frame_writer": "second process" if writer.beside else "this process",
+def _writer_summary(writer, out) -> dict:
+    return {"frame_writer": writer.describe() if out is not None else "none",
             "frame_writer_busy_s": writer.busy_s}
 
 

@@ -160,7 +160,9 @@ def run_point(scene: str, argv: list, out: str, threads: int = 1) -> dict:
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            summary = module.run_cli(argv + ["--out", out, "--quiet", "--no-surfaces"])
+            # (the points keep every core busy: no frame writer process beside each)
+            summary = module.run_cli(argv + ["--out", out, "--quiet", "--no-surfaces",
+                                             "--inline-frames"])
     except SystemExit as e:
         lines = [ln for ln in err.getvalue().splitlines() if ln.startswith("error:")]
         if isinstance(e.code, str):          # sys.exit("error: ...") writes at exit only
@@ -188,12 +190,12 @@ def _finished(run_dir: str, argv: list, keys=RESULT_KEYS) -> "dict | None":
         return None
     options = []
     skip = False
-    for a in stored:                   # what run_point added: --out DIR, --no-surfaces
+    for a in stored:          # what run_point added: --out DIR, --no-surfaces, --inline-frames
         if skip:
             skip = False
         elif a == "--out":
             skip = True
-        elif a != "--no-surfaces":
+        elif a not in ("--no-surfaces", "--inline-frames"):
             options.append(a)
     if options != argv:
         return None

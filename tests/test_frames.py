@@ -4,7 +4,9 @@ writer process that dies costs no frame."""
 
 import filecmp
 import json
+import operator
 import os
+import threading
 
 import numpy as np
 import pytest
@@ -78,8 +80,9 @@ def test_a_writer_process_that_dies_costs_no_frame(tmp_path, capfd):
 
     summary = vp.run(_scene(), str(tmp_path / "killed"), measure=slump.measure, quiet=True,
                      frames_beside=True, on_frame=kill)
-    assert summary["status"] == "finished" and summary["frame_writer"] == "this process"
-    assert "frame writer process stopped" in capfd.readouterr().err
+    assert summary["status"] == "finished"
+    assert summary["frame_writer"].startswith("second process, then this process from frame")
+    assert "frame writer process failed" in capfd.readouterr().err
     vp.run(_scene(), str(tmp_path / "inline"), measure=slump.measure, quiet=True,
            frames_beside=False)
     _same_outputs(str(tmp_path / "inline"), str(tmp_path / "killed"))
@@ -87,3 +90,47 @@ def test_a_writer_process_that_dies_costs_no_frame(tmp_path, capfd):
     again = vp.run(_scene(), str(tmp_path / "again"), quiet=True, frames_beside=True,
                    stop_after_frame=1)
     assert again["frame_writer"] == "second process"
+
+
+def test_a_frame_written_again_keeps_one_history_row(tmp_path):
+    """A frame written a second time (the run writing it after its writer process died
+    half-way through it) replaces its history row, and rows after it, instead of adding
+    one."""
+    h = output.History(str(tmp_path / "history.csv"), ["frame", "t_s"])
+    for k in (0, 1, 1, 2, 1, 2, 3):
+        h.add({"frame": k, "t_s": 0.1 * k}, index=k)
+    assert [r["frame"] for r in output.read_history(str(tmp_path / "history.csv"))] == \
+        [0, 1, 2, 3]
+
+
+class _NotReadableThere(str):
+    """Pickles, but cannot be unpickled (as a class of a scene script's ``__main__``)."""
+
+    def __reduce__(self):
+        return (operator.truediv, (1, 0))
+
+
+class _NotPickled(str):
+    """Cannot be pickled at all (it holds a lock)."""
+
+
+_locked = _NotPickled("y")
+_locked.lock = threading.Lock()
+
+
+@pytest.mark.parametrize("value", [_NotReadableThere("x"), _locked],
+                         ids=["unreadable-beside", "unpicklable"])
+def test_a_frame_the_writer_process_cannot_take_is_written_here(tmp_path, value):
+    """A measure whose value the writer process cannot be sent or cannot read: the run
+    writes those frames itself, and finishes with every frame on disk."""
+    def measure(sim):
+        return {**slump.measure(sim), "odd": value}
+
+    summary = vp.run(_scene(), str(tmp_path / "run"), measure=measure, quiet=True,
+                     frames_beside=True)
+    assert summary["status"] == "finished"
+    rows = output.read_history(str(tmp_path / "run" / "history.csv"))
+    assert [r["frame"] for r in rows] == [0, 1, 2, 3] and {r["odd"] for r in rows} == \
+        {str(value)}
+    assert all((tmp_path / "run" / "frames" / f"fields_{k:04d}.vtu").exists()
+               for k in range(4))

@@ -103,12 +103,12 @@ def test_interrupted_run_resumes_to_the_same_result(tmp_path):
     """Stopped after frame 1 and resumed from its checkpoint, a run ends bit-identical to one
     that was never stopped (positions, history, counts)."""
     full = vp.run(_scene("newtonian"), str(tmp_path / "full"), measure=slump.measure,
-                  quiet=True)
+                  quiet=True, frames_beside=False)
     part = vp.run(_scene("newtonian"), str(tmp_path / "part"), measure=slump.measure,
-                  quiet=True, stop_after_frame=1)
+                  quiet=True, stop_after_frame=1, frames_beside=True)
     assert part["status"] == "stopped" and part["last_frame"] == 1
     resumed = vp.run(_scene("newtonian"), str(tmp_path / "part"), measure=slump.measure,
-                     quiet=True, resume=True)
+                     quiet=True, resume=True, frames_beside=True)
     assert resumed["status"] == "finished" and resumed["resumed_at_frame"] == 1
     for key in ("steps", "newton_iterations_total", "cg_iterations_total", "slump_mm",
                 "spread_mm", "fluid_volume_final_m3", "max_speed_final_m_s"):
@@ -136,7 +136,8 @@ def test_nan_stops_the_run_naming_step_and_field(tmp_path):
 
     out = tmp_path / "nan"
     with pytest.raises(FloatingPointError, match=r"step \d+: particle velocity is not finite"):
-        vp.run(_scene("newtonian"), str(out), quiet=True, on_frame=poison)
+        vp.run(_scene("newtonian"), str(out), quiet=True, on_frame=poison,
+               frames_beside=True)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "failed" and "particle velocity" in summary["error"]
     assert summary["last_frame"] == 1
