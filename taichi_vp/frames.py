@@ -15,7 +15,8 @@ stress solve leaves idle. One frame at a time is on its way: the run waits for t
 only if it is still on the frame before when the next one is ready, and at the run's end.
 
 Nothing is lost on a crash: a run that fails or is interrupted waits for the frame on its
-way (the writer runs in its own session, so a Ctrl-C at the terminal does not reach it); a
+way (the writer runs in its own session, so a Ctrl-C at the terminal does not reach it; a
+second Ctrl-C while the run waits stops the writer, what is on disk staying consistent); a
 run killed outright leaves the writer to finish what it was sent. Whatever goes wrong with
 the writer process (it dies, its answer cannot be read, it is another ``taichi_vp`` than
 the run's, a frame cannot be sent to it), it is stopped and the run writes the frame itself
@@ -74,7 +75,7 @@ def gather(sim, frame: int, out: str, surfaces: bool, parts, n_frames: int,
 
     sc = sim.scene
     with_solids = bool(surfaces and sc.solids)
-    return Frame(frame=frame, out=out, positions=sim.positions(),
+    return Frame(frame=frame, out=os.path.abspath(out), positions=sim.positions(),
                  velocities=sim.velocities(), fields=sim.cell_fields(),
                  origin=np.array(sim.window_origin(), dtype=float), h=float(sim.h),
                  symmetry=tuple(sc.symmetry), box=np.array(sc.box, dtype=float),
@@ -117,13 +118,15 @@ def write(f: Frame) -> None:
 
 def beside_by_default() -> bool:
     """Whether a run writes its frames in a second process when not told: as
-    ``TAICHI_VP_FRAMES`` says (``inline`` or ``beside``), else where this process may run
-    on two cores or more."""
+    ``TAICHI_VP_FRAMES`` says (``inline`` or ``beside``), else on POSIX where this process
+    may run on two cores or more."""
     said = os.environ.get("TAICHI_VP_FRAMES", "").strip().lower()
     if said in ("inline", "beside"):
         return said == "beside"
     if said:
         raise ValueError(f"TAICHI_VP_FRAMES must be 'inline' or 'beside', got {said!r}")
+    if os.name != "posix" or getattr(sys, "frozen", False):
+        return False                 # (the writer process needs POSIX pipes and a Python)
     try:
         return len(os.sched_getaffinity(0)) >= 2
     except AttributeError:                       # (no sched_getaffinity: not Linux)
@@ -142,22 +145,26 @@ class FrameWriter:
     waits for the one before, and raises its error (the exception the writing raised, its
     frame named in a note, the writer's traceback in another), so an error stops the frames
     after it. :meth:`flush` waits until every frame is on disk. ``busy_s``: the seconds spent
-    writing, here or beside; ``written``: the last frame written whole (-1: none);
-    ``inline_from``: the first frame written here after the writer process failed."""
+    writing, here or beside; ``written``: the last frame written whole (-1: none)."""
 
     def __init__(self, beside: bool):
         self.beside = bool(beside)
         self.busy_s = 0.0
         self.written = -1
-        self.inline_from = None
+        self.count = {"beside": 0, "here": 0}       # frames written in each place
         self._sent = None                # (seq, frame) on its way to the writer process
         self._proc = None
         self._error = None
 
     def describe(self) -> str:
-        if self.inline_from is not None:
-            return f"second process, then this process from frame {self.inline_from}"
-        return "second process" if self.beside else "this process"
+        """Where the frames were written: ``second process``, ``this process``, or
+        ``second process (N of M frames in this process)``."""
+        beside, here = self.count["beside"], self.count["here"]
+        if not beside:
+            return "this process" if here or not self.beside else "second process"
+        if not here:
+            return "second process"
+        return f"second process ({here} of {beside + here} frames in this process)"
 
     def put(self, frame: Frame) -> None:
         self.flush()
@@ -175,13 +182,20 @@ class FrameWriter:
                     return
                 except _WriterGone as gone:
                     self._fall_back(gone, frame.frame)
+                except BaseException:
+                    # (Ctrl-C half-way through a message: that writer cannot be used again)
+                    _discard(self._proc)
+                    self._proc = None
+                    self._sent = None
+                    raise
         self._write_here(frame)
         self._raise()
 
     def flush(self, raise_errors: bool = True) -> "BaseException | None":
         """Wait for the frame on its way. Raises the first error of any frame, or, with
         ``raise_errors=False``, returns it (None if none)."""
-        if self._sent is not None:
+        interrupted = None
+        while self._sent is not None:
             seq, frame = self._sent
             try:
                 answer = self._proc.answer(seq)
@@ -189,9 +203,14 @@ class FrameWriter:
                 self._fall_back(gone, frame.frame)
                 self._sent = None
                 self._write_here(frame)
-            except BaseException:
-                # (a second Ctrl-C while waiting: the writer is stopped, the frame on its
-                # way may be lost, but what is on disk stays consistent)
+            except KeyboardInterrupt as err:
+                if interrupted is None:        # the first Ctrl-C: the frame is finished
+                    interrupted = err
+                    print(f"taichi_vp: waiting for frame {frame.frame} to be written "
+                          f"(Ctrl-C again to stop it)", file=sys.stderr)
+                    continue
+                # the second: the writer is stopped; the frame on its way may be lost, but
+                # what is on disk stays consistent (its checkpoint is written last)
                 self._sent = None
                 _discard(self._proc)
                 self._proc = None
@@ -202,12 +221,15 @@ class FrameWriter:
                     self._write_here(frame)
                 else:
                     self.busy_s += answer.seconds
+                    self.count["beside"] += 1
                     if answer.error is None:
                         self.written = frame.frame
                     else:
                         self._keep(_note(answer.error, f"(while writing frame {frame.frame} "
                                                        f"in the writer process)"),
                                    answer.trace)
+        if interrupted is not None:
+            raise interrupted
         if raise_errors:
             self._raise()
             return None
@@ -223,6 +245,7 @@ class FrameWriter:
         except Exception as err:         # noqa: BLE001 (kept, raised by _raise)
             self._keep(_note(err, f"(while writing frame {frame.frame})"), None)
         self.busy_s += time.perf_counter() - t0
+        self.count["here"] += 1
 
     def _fall_back(self, gone, frame: int) -> None:
         """The writer process failed: stop it, and write every frame here from ``frame``."""
@@ -231,7 +254,6 @@ class FrameWriter:
         _discard(self._proc)
         self._proc = None
         self.beside = False
-        self.inline_from = frame
 
     def _keep(self, err, trace) -> None:
         if self._error is None:
@@ -271,21 +293,24 @@ def _send(stream, seq: int, data: bytes) -> None:
 
 def _reader(stream, into: queue.Queue) -> None:
     """Put (seq, object) for each message of ``stream`` into ``into`` (so neither side's
-    pipe fills up): the object, or the exception that unpickling it raised; then ``_EOF``."""
-    while True:
-        head = stream.read(_HEAD.size)
-        if len(head) < _HEAD.size:
-            break
-        seq, n = _HEAD.unpack(head)
-        data = stream.read(n)
-        if len(data) < n:
-            break
-        try:
-            obj = pickle.loads(data)
-        except Exception as err:         # noqa: BLE001 (a message that cannot be read)
-            obj = _Unreadable(err)
-        into.put((seq, obj))
-    into.put(_EOF)
+    pipe fills up): the object, or the exception that unpickling it raised; then ``_EOF``
+    (also if the stream breaks)."""
+    try:
+        while True:
+            head = stream.read(_HEAD.size)
+            if len(head) < _HEAD.size:
+                break
+            seq, n = _HEAD.unpack(head)
+            data = stream.read(n)
+            if len(data) < n:
+                break
+            try:
+                obj = pickle.loads(data)
+            except Exception as err:     # noqa: BLE001 (a message that cannot be read)
+                obj = _Unreadable(err)
+            into.put((seq, obj))
+    finally:
+        into.put(_EOF)
 
 
 @dataclasses.dataclass
@@ -294,7 +319,7 @@ class _Unreadable:
 
 
 _BOOT = ("import json, sys; sys.path[:] = json.loads(sys.argv[1]); "
-         "from taichi_vp.frames import serve; serve(int(sys.argv[2]))")
+         "from taichi_vp.frames import serve; serve(int(sys.argv[2]), sys.argv[3])")
 
 
 def _here() -> str:
@@ -312,12 +337,14 @@ class _Process:
                "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-c", _BOOT, json.dumps(sys.path), str(w)],
+                [sys.executable, "-c", _BOOT,
+                 json.dumps([os.path.abspath(p) if isinstance(p, str) else p
+                             for p in sys.path]), str(w), _here()],
                 stdin=subprocess.PIPE, pass_fds=(w,), env=env,
                 start_new_session=os.name == "posix")
-        except (OSError, ValueError, TypeError) as err:
+        except Exception as err:         # noqa: BLE001 (OSError; no pass_fds on Windows)
             os.close(r)
-            raise _WriterGone(f"cannot start it: {err}") from None
+            raise _WriterGone(f"cannot start it: {err!r}") from None
         finally:
             os.close(w)
         self.seq = 0
@@ -334,8 +361,22 @@ class _Process:
         try:
             _send(self.proc.stdin, self.seq, data)
         except (OSError, ValueError) as err:          # (BrokenPipeError; a closed pipe)
-            raise _WriterGone(f"cannot send a frame: {err}") from None
+            raise _WriterGone(self._last_words(f"cannot send a frame: {err}")) from None
         return self.seq
+
+    def _last_words(self, why: str) -> str:
+        """``why``, and what the writer said before it ended, if it said why."""
+        try:
+            self.proc.wait(timeout=5)
+            while True:
+                got = self.answers.get(timeout=1)
+                if got is _EOF:
+                    break
+                if isinstance(got[1], tuple) and got[1][:1] != ("hello",):
+                    return f"{why}; it said {got[1]!r}"
+        except (queue.Empty, subprocess.TimeoutExpired):
+            pass
+        return why
 
     def _next(self):
         while True:                       # (a timeout, so Ctrl-C gets through everywhere)
@@ -357,15 +398,16 @@ class _Process:
             _, hello = self._next()
             if not (isinstance(hello, tuple) and hello[:1] == ("hello",)):
                 raise _WriterGone(f"it did not start as expected: {hello!r}")
-            if hello[1] != _here():
-                raise _WriterGone(f"it runs {hello[1]}, not this run's {_here()}")
             self.greeted = True
-        got_seq, got = self._next()
-        if isinstance(got, _Unreadable):
-            raise _WriterGone(f"its answer cannot be read: {got.error!r}")
-        if got_seq != seq or not isinstance(got, _Answer):
-            raise _WriterGone(f"it answered message {got_seq} for {seq}")
-        return got
+        while True:
+            got_seq, got = self._next()
+            if got_seq < seq and isinstance(got, _Answer):
+                continue                  # (of a frame an interrupted run left behind)
+            if isinstance(got, _Unreadable):
+                raise _WriterGone(f"its answer cannot be read: {got.error!r}")
+            if got_seq != seq or not isinstance(got, _Answer):
+                raise _WriterGone(f"it answered message {got_seq} for {seq}")
+            return got
 
     def close(self, timeout: float) -> None:
         try:
@@ -379,6 +421,10 @@ class _Process:
 
     def kill(self) -> None:
         self.proc.kill()
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
         try:
             self.proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
@@ -412,10 +458,11 @@ def _stop() -> None:
         _PROCESS.close(timeout=120.0)
 
 
-def serve(answers_fd: int) -> None:
+def serve(answers_fd: int, expected: str) -> None:
     """The writer process: write the frames that arrive on stdin, in order; answer each on
     ``answers_fd`` (an :class:`_Answer`, after a first ``("hello", this file)``); end at
-    the end of stdin."""
+    the end of stdin. If this file is not ``expected`` (the run's), say so and write
+    nothing."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the run decides, the writer finishes
@@ -425,6 +472,10 @@ def serve(answers_fd: int) -> None:
         except OSError:
             pass
     out = os.fdopen(answers_fd, "wb")
+    if _here() != expected:
+        _send(out, 0, pickle.dumps(("another taichi_vp", _here())))
+        out.close()
+        return
     _send(out, 0, pickle.dumps(("hello", _here())))
     frames = queue.Queue()
     threading.Thread(target=_reader, args=(sys.stdin.buffer, frames), daemon=True).start()

@@ -227,7 +227,7 @@ class History:
     def __init__(self, path: str, columns, keep_rows: int = 0):
         """``keep_rows``: keep that many rows of an existing file (a resumed run)."""
         self.columns = list(columns)
-        self.path = path
+        self.path = os.path.abspath(path)       # (the frame writer may run elsewhere)
         kept = []
         if keep_rows and os.path.exists(path):
             with open(path, newline="") as f:

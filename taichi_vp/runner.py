@@ -178,12 +178,15 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
         sim.totals.time["output"] += time.perf_counter() - t0
     except BaseException as err:
         progress.close()
-        lost = writer.flush(raise_errors=False)   # what was gathered is written all the same
+        try:
+            lost = writer.flush(raise_errors=False)   # what was gathered is written too
+        except BaseException as again:        # (Ctrl-C again while waiting for it)
+            lost = again
         summary.update(_totals(sim, t_start), **_writer_summary(writer, out))
         summary["status"] = "failed"
-        summary["error"] = f"{type(err).__name__}: {err}"
+        summary["error"] = _described(err)
         if lost is not None and lost is not err:
-            summary["frame_error"] = f"{type(lost).__name__}: {lost}"
+            summary["frame_error"] = _described(lost)
             print(f"taichi_vp: also, a frame was not written: {summary['frame_error']}",
                   file=sys.stderr)
         summary["last_frame"] = writer.written if out is not None else frame
@@ -281,6 +284,12 @@ def _totals(sim: Simulation, t_start: float) -> dict:
         "time_split_s": dict(tot.time),
         "t_reached_s": sim.t,
     }
+
+
+def _described(err: BaseException) -> str:
+    """``Type: message`` and the first line of each note (the frame it was writing)."""
+    notes = [str(n).splitlines()[0] for n in getattr(err, "__notes__", []) if str(n)]
+    return " ".join([f"{type(err).__name__}: {err}"] + notes)
 
 
 def _writer_summary(writer, out) -> dict:

@@ -81,7 +81,7 @@ def test_a_writer_process_that_dies_costs_no_frame(tmp_path, capfd):
     summary = vp.run(_scene(), str(tmp_path / "killed"), measure=slump.measure, quiet=True,
                      frames_beside=True, on_frame=kill)
     assert summary["status"] == "finished"
-    assert summary["frame_writer"].startswith("second process, then this process from frame")
+    assert summary["frame_writer"].startswith("second process (")     # (k of 4 frames here)
     assert "frame writer process failed" in capfd.readouterr().err
     vp.run(_scene(), str(tmp_path / "inline"), measure=slump.measure, quiet=True,
            frames_beside=False)
@@ -134,3 +134,69 @@ def test_a_frame_the_writer_process_cannot_take_is_written_here(tmp_path, value)
         {str(value)}
     assert all((tmp_path / "run" / "frames" / f"fields_{k:04d}.vtu").exists()
                for k in range(4))
+
+
+def test_frames_go_where_the_run_was_told_after_a_change_of_directory(tmp_path, monkeypatch):
+    """A relative output directory is the run's: the writer process, started by an earlier
+    run from another directory, writes there too."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    monkeypatch.chdir(tmp_path / "a")
+    vp.run(_scene(), "run", quiet=True, frames_beside=True, stop_after_frame=0)
+    monkeypatch.chdir(tmp_path / "b")
+    summary = vp.run(_scene(), "run", quiet=True, frames_beside=True, stop_after_frame=1)
+    assert summary["frame_writer"] == "second process"
+    assert (tmp_path / "b" / "run" / "frames" / "particles_0001.vtu").exists()
+    assert len(output.read_history(str(tmp_path / "b" / "run" / "history.csv"))) == 2
+    assert not (tmp_path / "a" / "run" / "frames" / "particles_0001.vtu").exists()
+
+
+def test_the_environment_chooses_where_frames_are_written(monkeypatch):
+    monkeypatch.setenv("TAICHI_VP_FRAMES", "inline")
+    assert frames.beside_by_default() is False
+    monkeypatch.setenv("TAICHI_VP_FRAMES", "beside")
+    assert frames.beside_by_default() is True
+    monkeypatch.setenv("TAICHI_VP_FRAMES", "sideways")
+    with pytest.raises(ValueError, match="TAICHI_VP_FRAMES"):
+        frames.beside_by_default()
+
+
+def test_a_writer_of_another_taichi_vp_writes_nothing_and_the_run_writes(tmp_path,
+                                                                         monkeypatch, capfd):
+    """A writer process that imported another taichi_vp than the run's (here: told to
+    expect another file) writes no frame; the run writes them all."""
+    frames._discard(frames._PROCESS)                 # (a writer started for this test)
+    monkeypatch.setattr(frames, "_here", lambda: "/elsewhere/taichi_vp/frames.py")
+    summary = vp.run(_scene(), str(tmp_path / "run"), quiet=True, frames_beside=True)
+    assert summary["status"] == "finished" and summary["frame_writer"] == "this process"
+    assert "another taichi_vp" in capfd.readouterr().err
+    assert [r["frame"] for r in output.read_history(str(tmp_path / "run" / "history.csv"))] \
+        == [0, 1, 2, 3]
+    monkeypatch.undo()
+    frames._discard(frames._PROCESS)
+
+
+def test_ctrl_c_while_the_writer_is_busy_lets_the_frame_on_its_way_finish(tmp_path,
+                                                                          monkeypatch):
+    """The first Ctrl-C that lands while the run waits for the writer (here: planted in the
+    wait for frame 1) does not stop the writer: frame 1 is finished, then the run stops as
+    interrupted, resumable from frame 1."""
+    calls = []
+    answer = frames._Process.answer
+
+    def interrupted_once(self, seq):
+        calls.append(seq)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return answer(self, seq)
+
+    monkeypatch.setattr(frames._Process, "answer", interrupted_once)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        vp.run(_scene(), str(out), quiet=True, frames_beside=True)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["last_frame"] == 1
+    assert output.load_checkpoint(str(out / "checkpoint.npz"))[1] == 1
+    assert (out / "frames" / "fields_0001.vtu").exists()
+    assert not (out / "frames" / "fields_0002.vtu").exists()
+    assert frames._PROCESS is not None and frames._PROCESS.alive()     # not stopped
