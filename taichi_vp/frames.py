@@ -166,6 +166,15 @@ class FrameWriter:
             return "second process"
         return f"second process ({here} of {beside + here} frames in this process)"
 
+    def start(self) -> None:
+        """Start the writer process now, if it will be needed and is not running (it then
+        imports its modules while the run gets ready)."""
+        if self.beside and self._proc is None:
+            try:
+                self._proc = _worker()
+            except _WriterGone as gone:
+                self._fall_back(gone, 0)
+
     def put(self, frame: Frame) -> None:
         self.flush()
         if self.beside:

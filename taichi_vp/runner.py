@@ -73,6 +73,8 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     parts = PARTS if surfaces else tuple(p for p in PARTS if p != "surface")
     if surfaces and scene.solids:
         parts = parts + ("solids",)
+    writer = frame_files.FrameWriter(beside and out is not None)
+    writer.start()                  # (the writer process imports while the scene is built)
     sim = Simulation(scene)
     frame = 0
     frames_dir = os.path.join(out, "frames") if out is not None else None
@@ -127,7 +129,6 @@ def run(scene: Scene, out: "str | None" = None, measure=None, on_frame=None,
     n_frames = max(1, math.ceil(scene.t_end / scene.frame_dt - 1e-9))
     progress = _Progress(scene, quiet)
     row = None
-    writer = frame_files.FrameWriter(beside)
     if resume:
         writer.written = frame
 

@@ -19,6 +19,7 @@ import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tools"))
+from _common import publish  # noqa: E402
 from bench_scenes import run_scene  # noqa: E402
 
 SAME = ("steps", "newton_iterations_total", "cg_iterations_total", "slump_mm", "spread_mm",
@@ -88,11 +89,7 @@ def main(argv=None):
                      f"{busy:.1f} |")
     lines += ["", ("Steps, Newton and CG counts, slump, spread and final volume: the same "
                    "in every run." if not differ else "Differences: " + "; ".join(differ))]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text)
+    publish("\n".join(lines) + "\n", args.out or "")
 
 
 if __name__ == "__main__":
