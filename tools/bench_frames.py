@@ -82,11 +82,12 @@ def main(argv=None):
     for name, rs in runs.items():
         cw = statistics.median(s["process_cpu_s"] / s["process_wall_s"] for s in rs)
         out = statistics.median(s["time_split_s"]["output"] for s in rs)
-        busy = statistics.median(s.get("frame_writer_busy_s", float("nan")) for s in rs)
+        busy = [s["frame_writer_busy_s"] for s in rs if "frame_writer_busy_s" in s]
+        busy = f"{statistics.median(busy):.1f}" if busy else "-"
         each = ", ".join(f"{s['process_wall_s']:.1f}" for s in rs)
         lines.append(f"| {name} | {each} | "
                      f"{med[name]:.1f} | {ref / med[name]:.2f}x | {cw:.2f} | {out:.1f} | "
-                     f"{busy:.1f} |")
+                     f"{busy} |")
     lines += ["", ("Steps, Newton and CG counts, slump, spread and final volume: the same "
                    "in every run." if not differ else "Differences: " + "; ".join(differ))]
     publish("\n".join(lines) + "\n", args.out or "")
