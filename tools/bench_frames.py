@@ -72,7 +72,8 @@ def main(argv=None):
     ref = med["inline (--inline-frames)"]
     lines = [f"# The main job with its frames written beside the run (commit {commit})", "",
              f"`python tools/bench_frames.py{' --baseline ' + args.baseline if args.baseline else ''}"
-             f" --repeats {args.repeats}`: `scenes/slump_test.py --res {args.res} --t-end "
+             f" --res {args.res} --t-end {args.t_end:g} --repeats {args.repeats}`: "
+             f"`scenes/slump_test.py --res {args.res} --t-end "
              f"{args.t_end:g}` (Bingham, {first['frames']} frames), each run a fresh process, "
              f"alternating; {platform.node()} ({platform.machine()}, {os.cpu_count()} cores), "
              f"CPU, f64, offline cache warm. Wall time of the process (Taichi's start "
