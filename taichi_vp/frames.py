@@ -75,8 +75,11 @@ def gather(sim, frame: int, out: str, surfaces: bool, parts, n_frames: int,
 
     sc = sim.scene
     with_solids = bool(surfaces and sc.solids)
-    return Frame(frame=frame, out=os.path.abspath(out), positions=sim.positions(),
-                 velocities=sim.velocities(), fields=sim.cell_fields(),
+    state = sim.state()
+    # (the particles as the checkpoint holds them: in f64 the same arrays, pickled once)
+    return Frame(frame=frame, out=os.path.abspath(out),
+                 positions=np.asarray(state["x"], dtype=float),
+                 velocities=np.asarray(state["v"], dtype=float), fields=sim.cell_fields(),
                  origin=np.array(sim.window_origin(), dtype=float), h=float(sim.h),
                  symmetry=tuple(sc.symmetry), box=np.array(sc.box, dtype=float),
                  phi=sim.phi() if surfaces else None,
@@ -84,7 +87,7 @@ def gather(sim, frame: int, out: str, surfaces: bool, parts, n_frames: int,
                  if with_solids else None,
                  with_solids=with_solids, parts=tuple(parts),
                  frame_time=(float(sc.frame_dt), int(n_frames), float(sc.t_end)),
-                 history=history, row=dict(row), state=sim.state())
+                 history=history, row=dict(row), state=state)
 
 
 def write(f: Frame) -> None:
