@@ -701,6 +701,10 @@ def measure(res, o):
         if o.coarse_from_block and Ct_face is not Ct_block:
             coarse_from = face_matrix(lambda v: (mass * v + BT(Ct_block(B(v)))) * fmask,
                                       fmask)[0]
+        if o.hierarchy_from_block and Ct_face is not Ct_block:
+            # every level from the block Ct's face operator; the residuals of the later
+            # cycles (--cycles) with Ct's own: a defect correction around the block V-cycle
+            A_mg = face_matrix(lambda v: (mass * v + BT(Ct_block(B(v)))) * fmask, fmask)[0]
         hier = Hierarchy(A_mg, coords, comp, nu=nu, block=block, rigid=rigid, modes=modes,
                          linear=interp == "linear", smoother=smoother, coarsest=coarsest,
                          surface_neumann=surface_neumann, coarse_from=coarse_from)
@@ -1124,6 +1128,10 @@ def main(argv=None):
     ap.add_argument("--coarse-from-block", action="store_true",
                     help="with --ct schwarz... and --inner mg: the coarse levels from the block "
                     "Ct's face operator, the finest level the Schwarz one")
+    ap.add_argument("--hierarchy-from-block", action="store_true",
+                    help="with --ct schwarz... and --inner mg: the whole V-cycle from the "
+                    "block Ct's face operator, each later cycle (--cycles) on the residual "
+                    "of Ct's own (a defect correction)")
     ap.add_argument("--exact-stress", action="store_true",
                     help="gmres: the factorization's stress solves exact (C plus the "
                     "pressure curvature, by CG with Ct), the face operator still Ct's")
@@ -1157,6 +1165,10 @@ def main(argv=None):
                "--a-from-block needs --ct other than block"),
               (args.coarse_from_block and (args.ct == "block" or args.inner == "cg"),
                "--coarse-from-block needs --ct other than block and --inner mg or mgcg"),
+              (args.hierarchy_from_block and (args.ct == "block" or args.inner != "mg"
+                                              or args.coarse_from_block or args.a_from_block),
+               "--hierarchy-from-block needs --ct other than block and --inner mg, and "
+               "neither --coarse-from-block nor --a-from-block"),
               (args.exact_stress and args.outer != "gmres", "--exact-stress needs --outer gmres")]
     for bad, why in misuse:
         if bad:
