@@ -43,8 +43,8 @@ import traceback
 
 import numpy as np
 
-from .output import (History, save_checkpoint, write_cell_fields, write_particles, write_pvd,
-                     write_surface, write_triangles)
+from .output import (History, save_checkpoint, solids_arrays, write_cell_fields,
+                     write_particles, write_pvd, write_surface, write_triangles)
 
 @dataclasses.dataclass
 class Frame:
@@ -71,8 +71,6 @@ class Frame:
 def gather(sim, frame: int, out: str, surfaces: bool, parts, n_frames: int,
            history: "History | None", row: dict) -> Frame:
     """Read frame ``frame`` of ``sim`` (what :func:`write` writes into ``out``)."""
-    from .output import solids_arrays
-
     sc = sim.scene
     with_solids = bool(surfaces and sc.solids)
     state = sim.state()
@@ -198,7 +196,6 @@ class FrameWriter:
                     # (Ctrl-C half-way through a message: that writer cannot be used again)
                     _discard(self._proc)
                     self._proc = None
-                    self._sent = None
                     raise
         self._write_here(frame)
         self._raise()

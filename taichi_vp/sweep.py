@@ -15,8 +15,8 @@ Each point runs as one task on a Dask cluster, in the scene's own ``run_cli`` (s
 directory, ``OUT/points/NAME``, is what ``taichi-vp run`` writes: summary.json, history.csv,
 frames; each point writes its frames in its worker's process, ``--inline-frames``, since the
 points keep the cores busy). By default the cluster is a ``LocalCluster`` of worker
-processes, one thread each
-(``--workers``, default the CPU count), where each worker starts Taichi once on one thread;
+processes, one thread each (``--workers``, default the CPU count), where each worker starts
+Taichi once on one thread;
 ``--scheduler ADDRESS`` uses a cluster someone already runs. ``OUT/results.csv`` holds one
 row per point (its options, ``status``, ``error`` and the scene's results), rewritten as each
 point ends. Running the same command again resumes: points whose directory holds a finished
