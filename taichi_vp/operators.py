@@ -75,55 +75,67 @@ def fold_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
 def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: ti.template()):
     ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
     for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
-        nd = vel.shape[d] - 2 * PAD - 1
-        kind_lo = walls[2 * d]
-        fl = _factor(walls[2 * d])
-        fh = _factor(walls[2 * d + 1])
-        i_first = _at(d, PAD, p, q)
-        i_last = _at(d, PAD + nd - 1, p, q)
-        i_low = _at(d, PAD - 1, p, q)
-        i_high = _at(d, PAD + nd, p, q)
-        for c in ti.static(range(3)):
-            if ti.static(c == d):
-                # (a branch-free select: Taichi 1.7 mis-compiles two ifs on one condition here)
-                vel[i_high][c] = ti.select(kind_lo == PERIODIC, vel[i_first][c], vel[i_high][c])
-            if ti.static(c != d):
-                if kind_lo == PERIODIC:
-                    vel[i_low][c] = vel[i_last][c]
-                    vel[i_high][c] = vel[i_first][c]
-                else:
-                    vel[i_low][c] = fl * vel[i_first][c]
-                    vel[i_high][c] = fh * vel[i_last][c]
+        fill_face_ghost_at(vel, walls, d, p, q)
+
+
+@ti.func
+def fill_face_ghost_at(vel: ti.template(), walls, d: ti.template(), p, q):
+    """The ghost faces of line (p, q) across axis d (one point of a ghost fill's plane)."""
+    nd = vel.shape[d] - 2 * PAD - 1
+    kind_lo = walls[2 * d]
+    fl = _factor(walls[2 * d])
+    fh = _factor(walls[2 * d + 1])
+    i_first = _at(d, PAD, p, q)
+    i_last = _at(d, PAD + nd - 1, p, q)
+    i_low = _at(d, PAD - 1, p, q)
+    i_high = _at(d, PAD + nd, p, q)
+    for c in ti.static(range(3)):
+        if ti.static(c == d):
+            # (a branch-free select: Taichi 1.7 mis-compiles two ifs on one condition here)
+            vel[i_high][c] = ti.select(kind_lo == PERIODIC, vel[i_first][c], vel[i_high][c])
+        if ti.static(c != d):
+            if kind_lo == PERIODIC:
+                vel[i_low][c] = vel[i_last][c]
+                vel[i_high][c] = vel[i_first][c]
+            else:
+                vel[i_low][c] = fl * vel[i_first][c]
+                vel[i_high][c] = fh * vel[i_last][c]
 
 
 @ti.func
 def _fold_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: ti.template()):
     ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
     for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
-        nd = vel.shape[d] - 2 * PAD - 1
-        kind_lo = walls[2 * d]
-        fl = _factor(walls[2 * d])
-        fh = _factor(walls[2 * d + 1])
-        i_first = _at(d, PAD, p, q)
-        i_last = _at(d, PAD + nd - 1, p, q)
-        i_low = _at(d, PAD - 1, p, q)
-        i_high = _at(d, PAD + nd, p, q)
-        for c in ti.static(range(3)):
-            if ti.static(c == d):
-                is_p = kind_lo == PERIODIC
-                vel[i_first][c] = vel[i_first][c] + ti.select(is_p, vel[i_high][c], 0.0)
-                vel[i_high][c] = ti.select(is_p, 0.0, vel[i_high][c])
-            if ti.static(c != d):
-                glo = vel[i_low][c]
-                ghi = vel[i_high][c]
-                vel[i_low][c] = 0.0
-                vel[i_high][c] = 0.0
-                if kind_lo == PERIODIC:
-                    vel[i_last][c] = vel[i_last][c] + glo
-                    vel[i_first][c] = vel[i_first][c] + ghi
-                else:
-                    vel[i_first][c] = vel[i_first][c] + fl * glo
-                    vel[i_last][c] = vel[i_last][c] + fh * ghi
+        fold_face_ghost_at(vel, walls, d, p, q)
+
+
+@ti.func
+def fold_face_ghost_at(vel: ti.template(), walls, d: ti.template(), p, q):
+    """The fold of line (p, q)'s ghost faces across axis d (one point of a fold's plane)."""
+    nd = vel.shape[d] - 2 * PAD - 1
+    kind_lo = walls[2 * d]
+    fl = _factor(walls[2 * d])
+    fh = _factor(walls[2 * d + 1])
+    i_first = _at(d, PAD, p, q)
+    i_last = _at(d, PAD + nd - 1, p, q)
+    i_low = _at(d, PAD - 1, p, q)
+    i_high = _at(d, PAD + nd, p, q)
+    for c in ti.static(range(3)):
+        if ti.static(c == d):
+            is_p = kind_lo == PERIODIC
+            vel[i_first][c] = vel[i_first][c] + ti.select(is_p, vel[i_high][c], 0.0)
+            vel[i_high][c] = ti.select(is_p, 0.0, vel[i_high][c])
+        if ti.static(c != d):
+            glo = vel[i_low][c]
+            ghi = vel[i_high][c]
+            vel[i_low][c] = 0.0
+            vel[i_high][c] = 0.0
+            if kind_lo == PERIODIC:
+                vel[i_last][c] = vel[i_last][c] + glo
+                vel[i_first][c] = vel[i_first][c] + ghi
+            else:
+                vel[i_first][c] = vel[i_first][c] + fl * glo
+                vel[i_last][c] = vel[i_last][c] + fh * ghi
 
 
 @ti.kernel
@@ -138,13 +150,19 @@ def fill_cell_ghosts_f(a: ti.template(), walls, serial: ti.template()):
     for d in ti.static(range(3)):
         ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
         for p, q in ti.ndrange(a.shape[_OTHER[d][0]], a.shape[_OTHER[d][1]]):
-            nd = a.shape[d] - 2 * PAD - 1
-            if walls[2 * d] == PERIODIC:
-                a[_at(d, PAD - 1, p, q)] = a[_at(d, PAD + nd - 1, p, q)]
-                a[_at(d, PAD + nd, p, q)] = a[_at(d, PAD, p, q)]
-            else:
-                a[_at(d, PAD - 1, p, q)] = a[_at(d, PAD - 1, p, q)] * 0.0
-                a[_at(d, PAD + nd, p, q)] = a[_at(d, PAD + nd, p, q)] * 0.0
+            fill_cell_ghost_at(a, walls, d, p, q)
+
+
+@ti.func
+def fill_cell_ghost_at(a: ti.template(), walls, d: ti.template(), p, q):
+    """The ghost cells of line (p, q) across axis d."""
+    nd = a.shape[d] - 2 * PAD - 1
+    if walls[2 * d] == PERIODIC:
+        a[_at(d, PAD - 1, p, q)] = a[_at(d, PAD + nd - 1, p, q)]
+        a[_at(d, PAD + nd, p, q)] = a[_at(d, PAD, p, q)]
+    else:
+        a[_at(d, PAD - 1, p, q)] = a[_at(d, PAD - 1, p, q)] * 0.0
+        a[_at(d, PAD + nd, p, q)] = a[_at(d, PAD + nd, p, q)] * 0.0
 
 
 @ti.kernel
@@ -159,11 +177,17 @@ def fill_stress_ghosts_f(sig: ti.template(), walls, serial: ti.template()):
     for d in ti.static(range(3)):
         ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
         for p, q in ti.ndrange(sig.shape[_OTHER[d][0]], sig.shape[_OTHER[d][1]]):
-            nd = sig.shape[d] - 2 * PAD - 1
-            if walls[2 * d] == PERIODIC:
-                for s in ti.static(range(3, 6)):
-                    if ti.static(d in _EDGE_NODE_AXES[s]):
-                        sig[_at(d, PAD + nd, p, q)][s] = sig[_at(d, PAD, p, q)][s]
+            fill_stress_ghost_at(sig, walls, d, p, q)
+
+
+@ti.func
+def fill_stress_ghost_at(sig: ti.template(), walls, d: ti.template(), p, q):
+    """The ghost edge stresses of line (p, q) across axis d."""
+    nd = sig.shape[d] - 2 * PAD - 1
+    if walls[2 * d] == PERIODIC:
+        for s in ti.static(range(3, 6)):
+            if ti.static(d in _EDGE_NODE_AXES[s]):
+                sig[_at(d, PAD + nd, p, q)][s] = sig[_at(d, PAD, p, q)][s]
 
 
 # ---------------------------------------------------------------------------------------
@@ -329,12 +353,16 @@ def gamma_stage(act: ti.template(), n, sig: ti.template(), x: ti.template(),
     kernel: the potential's curvature along x, which a Hessian product reads next)."""
     ti.loop_config(serialize=serial)
     for k in range(n):
-        I = act[k]
-        b = coef[I][1]
-        gm = 0.0 * b
-        if b != 0.0:
-            gm = b * cell_bilinear(sig, x, I)
-        coef[I][2] = gm
+        _gamma_at(sig, x, coef, act[k])
+
+
+@ti.func
+def _gamma_at(sig: ti.template(), x: ti.template(), coef: ti.template(), I):
+    b = coef[I][1]
+    gm = 0.0 * b
+    if b != 0.0:
+        gm = b * cell_bilinear(sig, x, I)
+    coef[I][2] = gm
 
 
 @ti.kernel
