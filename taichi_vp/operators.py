@@ -22,7 +22,8 @@ import taichi as ti
 from . import backend
 from .boundaries import NO_SLIP, PERIODIC
 from .layout import PAD, STRAIN_STENCIL, EDGE_CELLS, CELL_EDGES, STRESS_OFFSET
-from .reductions import sum_listed
+from .reductions import CHUNK, sum_listed
+from .workers import split as workers_split
 
 walls_t = ti.types.vector(6, ti.i32)
 
@@ -344,6 +345,75 @@ def hessian_stages(act: ti.template(), n, x: ti.template(), sig: ti.template(),
         out[I] = r
         part[k] = (r * x[I]).sum()
     return sum_listed(part, part2, n, serial)
+
+
+# the stages of hessian_stages for a worker loop (taichi_vp.workers): with a periodic axis
+# three fills of x's ghost edge stresses first
+HESS_CHUNK_STAGES = 9
+
+
+def hess_chunk_stages(periodic: bool) -> int:
+    """The stages of :func:`hessian_chunk`."""
+    return HESS_CHUNK_STAGES + (3 if periodic else 0)
+
+
+@ti.func
+def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
+                  sig: ti.template(), coef: ti.template(), ws: ti.template(),
+                  wf: ti.template(), diag_b: ti.template(), tv: ti.template(),
+                  tv2: ti.template(), out: ti.template(), part2: ti.template(), walls,
+                  inv_h, sdt, eps, periodic: ti.template()):
+    """Chunk c of ``workers`` of stage st (0 .. hess_chunk_stages(periodic)) of
+    :func:`hessian_stages`, the same arithmetic in the same order: (periodic: the ghost
+    edge stresses of x, axes 0, 1, 2;) tv = B^T x and gamma at the listed indices; the
+    folds of tv's ghosts, axes 2, 1, 0; tv2; the fills of tv2's ghost faces (periodic:
+    and of coef's ghost cells), axes 0, 1, 2; out and its block sums x . out into part2
+    (summed by workers.sum_blocks). A stage reads only what the stages before wrote."""
+    st0 = st    # the stage counted from tv = B^T x
+    if ti.static(periodic):
+        st0 = st - 3
+        if st0 < 0:
+            for d in ti.static(range(3)):
+                if st0 == d - 3:
+                    p0, p1 = workers_split(c, workers, x.shape[_OTHER[d][0]])
+                    for p, q in ti.ndrange((p0, p1), x.shape[_OTHER[d][1]]):
+                        fill_stress_ghost_at(x, walls, d, p, q)
+    if st0 == 0:
+        b0, b1 = workers_split(c, workers, (n + CHUNK - 1) // CHUNK)
+        for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
+            I = act[k]
+            tv[I] = _divergence_at(x, ws, I) * inv_h
+            _gamma_at(sig, x, coef, I)
+    for j, d in ti.static(enumerate((2, 1, 0))):
+        if st0 == 1 + j:
+            p0, p1 = workers_split(c, workers, tv.shape[_OTHER[d][0]])
+            for p, q in ti.ndrange((p0, p1), tv.shape[_OTHER[d][1]]):
+                fold_face_ghost_at(tv, walls, d, p, q)
+    if st0 == 4:
+        b0, b1 = workers_split(c, workers, (n + CHUNK - 1) // CHUNK)
+        for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
+            I = act[k]
+            tv2[I] = _scaled_at(tv, wf, I, sdt)
+    for d in ti.static(range(3)):
+        if st0 == 5 + d:
+            p0, p1 = workers_split(c, workers, tv2.shape[_OTHER[d][0]])
+            for p, q in ti.ndrange((p0, p1), tv2.shape[_OTHER[d][1]]):
+                fill_face_ghost_at(tv2, walls, d, p, q)
+            if ti.static(periodic):
+                p0, p1 = workers_split(c, workers, coef.shape[_OTHER[d][0]])
+                for p, q in ti.ndrange((p0, p1), coef.shape[_OTHER[d][1]]):
+                    fill_cell_ghost_at(coef, walls, d, p, q)
+    if st0 == 8:
+        b0, b1 = workers_split(c, workers, (n + CHUNK - 1) // CHUNK)
+        for b in range(b0, b1):
+            s = 0.0 * inv_h
+            for k in range(b * CHUNK, ti.min(n, (b + 1) * CHUNK)):
+                I = act[k]
+                r = _strain_potential_at(tv2, sig, x, coef, ws, diag_b, I, inv_h, eps,
+                                         MODE_HESS)
+                out[I] = r
+                s += (r * x[I]).sum()
+            part2[b] = s
 
 
 @ti.func

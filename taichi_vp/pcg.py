@@ -18,15 +18,19 @@ taken in the update stage and ``UNROLL`` iterations run per launch. Sums are tak
 fixed order, so CPU runs stay bit-reproducible.
 """
 
+import os
+
 import taichi as ti
 
 from . import backend
 from . import operators as ops
+from . import workers as wk
 from .reductions import CHUNK, sum_listed
 
 # the scalars the CG loop keeps on the device
 RZ, BETA, ALPHA, RR, STATE, ITS, PAP, RZ_NEXT = range(8)
-N_SCALARS = 8
+RZ_HIST = 8       # r.z of the last three iterations (the worker loop's, by iteration % 3)
+N_SCALARS = 11
 # listed indices from which the CG loops run in parallel on a CPU of more than two threads
 # (see parallel_min); with two threads or fewer they never do
 PARALLEL_MIN = 30000
@@ -35,6 +39,23 @@ NEVER = 2 ** 31 - 1
 UNROLL = 2
 # STATE values
 RUNNING, CONVERGED, BREAKDOWN, CAPPED = 0, 1, 2, 3
+
+
+def cg_workers() -> int:
+    """Workers of the CG loop with a diagonal preconditioner on a CPU (taichi_vp.workers):
+    ``TAICHI_VP_CG_WORKERS`` if set, else 2 where Taichi's pool has two threads or more
+    (the number measured: docs/performance.md), else 1. With 1, or on a GPU, the loop is
+    launched as before (stages as loops, UNROLL iterations a launch)."""
+    if not backend.on_cpu():
+        return 1
+    env = os.environ.get("TAICHI_VP_CG_WORKERS", "").strip()
+    if env:
+        try:
+            return wk.check_workers(int(env))
+        except ValueError:
+            raise ValueError(f"TAICHI_VP_CG_WORKERS must be an integer from 1 to "
+                             f"{wk.MAX_WORKERS}, got {env!r}") from None
+    return 2 if backend.cpu_threads() >= 2 else 1
 
 
 def parallel_min() -> int:
@@ -64,6 +85,8 @@ class PCG:
         self.scal = ti.ndarray(real, N_SCALARS)            # see RZ .. RZ_NEXT
         self.check_every = 4      # CG iterations between reads of the device scalars
         self.parallel_min = parallel_min()
+        self.workers = cg_workers()
+        self.ctl = wk.ctl_array()
 
     def clear(self) -> None:
         """Zero the vectors (off the listed indices they must stay 0)."""
@@ -82,6 +105,21 @@ class PCG:
         serial = n < self.parallel_min
         _cg_init(act, n, grad, pinv, self.r, self.z, self.p, d, self.part, self.part2,
                  self.scal, fused, serial)
+        if fused and self.workers > 1:
+            if max_its < 1:
+                return 0, False
+            self.ctl.fill(0)
+            _cg_workers(act, n, pinv, self.r, self.z, self.p, self.hp, d, self.part2,
+                        self.part2_v, self.scal, self.ctl, atol, max_its, *hessian_args,
+                        self.workers)
+            if int(self.ctl.to_numpy()[wk.ERROR]):
+                raise RuntimeError("the CG workers waited past their bound (a bug in the "
+                                   "worker loop); set TAICHI_VP_CG_WORKERS=1 to run without")
+            s = self.scal.to_numpy()
+            state, its = int(s[STATE]), int(s[ITS])
+            if state == BREAKDOWN:
+                return its, its > 0
+            return its, state == CONVERGED
         per_launch = UNROLL if fused else 1
         launched = 0
         while True:
@@ -197,3 +235,120 @@ def _cg_iteration(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
                 scal[STATE] = CONVERGED
             elif scal[ITS] >= max_its:
                 scal[STATE] = CAPPED
+
+
+@ti.kernel
+def _cg_workers(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
+                r: ti.types.ndarray(), z: ti.types.ndarray(), p: ti.types.ndarray(),
+                hp: ti.types.ndarray(), d: ti.types.ndarray(), part2: ti.types.ndarray(),
+                part2_v: ti.types.ndarray(), scal: ti.types.ndarray(),
+                ctl: ti.types.ndarray(), atol: float, max_its: ti.i32,
+                sig: ti.types.ndarray(), coef: ti.types.ndarray(), ws: ti.types.ndarray(),
+                wf: ti.types.ndarray(), diag_b: ti.types.ndarray(), tv: ti.types.ndarray(),
+                tv2: ti.types.ndarray(), walls: ops.walls_t, inv_h: float, sdt: float,
+                eps: float, periodic: ti.template(), workers: ti.template()):
+    """The whole Jacobi-preconditioned CG loop in one launch, by ``workers`` workers
+    (taichi_vp.workers) taking the chunks of its stages: (0) the state from the sums of
+    the iteration before (converged, capped), beta and p = z + beta p; (1 ..) the stages
+    of the Hessian product Hp (ops.hessian_chunk) with p.Hp's block sums; (last) alpha (or
+    breakdown), d += alpha p, r -= alpha Hp, z = pinv r and the block sums of r.r and
+    r.z. The same arithmetic in the same order as _cg_iteration with ``fused``, so the same
+    bits. On leaving, scal holds STATE, ITS, RR, RZ_NEXT as _cg_iteration leaves them."""
+    for w in range(workers * wk.BLOCK):
+        if wk.is_worker(w):
+            me = w // wk.BLOCK
+            nh = ti.static(ops.hess_chunk_stages(periodic))
+            s = 0
+            while True:
+                if not wk.wait_done(ctl, s * workers):
+                    break
+                if wk.stopped(ctl):
+                    break
+                it = s // (nh + 2)
+                st = s % (nh + 2)
+                for j in range(workers):
+                    c = (me + j) % workers
+                    if wk.claim(ctl, c, s):
+                        if st == 0:
+                            _cg_direction_chunk(c, workers, it, act, n, z, p, part2_v, scal,
+                                                ctl, atol, max_its)
+                        elif st == nh + 1:
+                            _cg_update_chunk(c, workers, it, act, n, pinv, r, z, p, hp, d,
+                                             part2, part2_v, scal, ctl)
+                        else:
+                            ops.hessian_chunk(st - 1, c, workers, act, n, p, sig, coef, ws,
+                                              wf, diag_b, tv, tv2, hp, part2, walls, inv_h,
+                                              sdt, eps, periodic)
+                        wk.finish(ctl)
+                s += 1
+
+
+@ti.func
+def _cg_direction_chunk(c, workers, it, act: ti.template(), n, z: ti.template(),
+                        p: ti.template(), part2_v: ti.template(), scal: ti.template(),
+                        ctl: ti.template(), atol, max_its):
+    """Stage 0 of iteration it, chunk c: stop (converged, capped) or p = z + beta p."""
+    rz = scal[RZ_NEXT]
+    rr = 0.0 * rz
+    beta = 0.0 * rz
+    state = RUNNING
+    if it > 0:
+        sums = wk.sum_blocks(part2_v, n)
+        rr = sums[0]
+        rz = sums[1]
+        if ti.sqrt(rr) <= atol:
+            state = CONVERGED
+        elif it >= max_its:
+            state = CAPPED
+        beta = rz / scal[RZ_HIST + (it - 1) % 3]
+    if state != RUNNING:
+        wk.stop(ctl)
+        if c == 0:
+            scal[STATE] = state
+            scal[ITS] = it
+            scal[RR] = rr
+            scal[RZ_NEXT] = rz
+    else:
+        if c == 0:
+            scal[RZ_HIST + it % 3] = rz
+            scal[RZ] = rz
+            scal[BETA] = beta
+            scal[ITS] = it
+        b0, b1 = wk.listed_blocks(c, workers, n)
+        for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
+            I = act[k]
+            p[I] = z[I] + beta * p[I]
+
+
+@ti.func
+def _cg_update_chunk(c, workers, it, act: ti.template(), n, pinv: ti.template(),
+                     r: ti.template(), z: ti.template(), p: ti.template(),
+                     hp: ti.template(), d: ti.template(), part2: ti.template(),
+                     part2_v: ti.template(), scal: ti.template(), ctl: ti.template()):
+    """The last stage of iteration it, chunk c: alpha from p.Hp (or breakdown), the
+    updates of d, r, z and the block sums of (r.r, r.z)."""
+    pap = wk.sum_blocks(part2, n)
+    rz = scal[RZ_HIST + it % 3]
+    if pap > 0.0:
+        a = rz / pap
+        if c == 0:
+            scal[PAP] = pap
+            scal[ALPHA] = a
+        b0, b1 = wk.listed_blocks(c, workers, n)
+        for b in range(b0, b1):
+            sv = ti.Vector([0.0, 0.0]) * a
+            for k in range(b * CHUNK, ti.min(n, (b + 1) * CHUNK)):
+                I = act[k]
+                d[I] += a * p[I]
+                rk = r[I] - a * hp[I]
+                r[I] = rk
+                zk = pinv[I] * rk
+                z[I] = zk
+                sv += ti.Vector([(rk * rk).sum(), (rk * zk).sum()])
+            part2_v[b] = sv
+    else:
+        wk.stop(ctl)
+        if c == 0:
+            scal[PAP] = pap
+            scal[STATE] = BREAKDOWN
+            scal[ITS] = it

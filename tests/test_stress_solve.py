@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import taichi_vp as vp
+from taichi_vp import pcg
 
 from helpers import layer, block, max_active
 
@@ -269,3 +270,59 @@ def test_multigrid_is_the_same_map_whatever_its_work_arrays_held(rng):
     for a in (pre.x0, pre.t0, pre.b0):
         a.from_numpy(np.full(a.shape, np.nan))   # (0 * NaN is NaN: nothing stale may be read)
     assert np.array_equal(apply(), clean)
+
+
+def _solve_with_workers(walls, model, workers):
+    kinds = (vp.Walls.make("free_slip", x="periodic", z_minus="no_slip")
+             if walls == "periodic" else None)
+    grid = vp.MacGrid((6, 5, 8), 0.05, kinds)
+    block(grid, (0.0, 0.0, 0.0), (0.2, 0.15, 0.3))
+    solver = vp.StressSolver(grid, MODELS[model], RHO, vp.SolverOptions(tol=1e-8))
+    solver.cg.workers = workers
+    u, v, w = (np.zeros(s) for s in ((7, 5, 8), (6, 6, 8), (6, 5, 9)))
+    u[2:5] = 0.05
+    w[:] = -G * 0.01
+    solver.set_ustar(u, v, w)
+    info = solver.solve(0.01, warm_start=False)
+    assert info.converged, info
+    return info.cg_iterations, np.concatenate([f.ravel() for f in solver.velocity()])
+
+
+@pytest.mark.parametrize("walls", ["closed", "periodic"])
+def test_cg_workers_give_the_same_solve(walls):
+    """The CG loop run by its workers (taichi_vp.workers: one launch, the stages split
+    between tasks that meet on counters) against the loop launched stage by stage
+    (workers=1): the same Newtonian solve to round-off (the same arithmetic in the same
+    order; the compiled loops may round differently). Two and three workers (more than
+    this machine's cores: a worker then takes chunks another has not reached) give the
+    same bits for a Bingham solve (the yield's curvature in the product), so a run does
+    not depend on the machine's threads. (A Bingham solve is not compared across the two
+    loops: a change of 1e-13 in u* moves this one's velocity by 3e-3 m/s.) A stage that
+    missed its wait, or a chunk done twice or never, would be off by far more."""
+    its1, vel1 = _solve_with_workers(walls, "newtonian", 1)
+    its2, vel2 = _solve_with_workers(walls, "newtonian", 2)
+    assert abs(its1 - its2) <= 2
+    assert np.abs(vel2 - vel1).max() <= 1e-9 * np.abs(vel1).max()
+    b2 = _solve_with_workers(walls, "bingham", 2)
+    b3 = _solve_with_workers(walls, "bingham", 3)
+    assert b2[0] == b3[0] and np.array_equal(b2[1], b3[1])
+
+
+def test_cg_workers_report_the_cap_and_the_iterations(collapse):
+    """With the workers the CG loop stops at max_its with its state (not converged) and
+    the iterations it ran, as the loop launched stage by stage does."""
+    grid, solver = collapse
+    solver.set_rheology(MODELS["newtonian"])
+    solver.reset_stress()
+    solver.set_ustar(0.0, 0.0, -G * 0.01)
+    solver.solve(0.01)         # coefficients and list current
+    got = []
+    for workers in (1, 2):
+        solver.cg.workers = workers
+        solver.dirn.fill(0)
+        got.append(solver.cg.solve(solver.act, solver.n_act, solver.hessian_args(0.01),
+                                   solver.precond, solver.grad, solver.dirn, 0.0, 7))
+        got.append(solver.cg.solve(solver.act, solver.n_act, solver.hessian_args(0.01),
+                                   solver.precond, solver.grad, solver.dirn, 0.0, 0))
+    solver.cg.workers = pcg.cg_workers()
+    assert got == [(7, False), (0, False)] * 2

@@ -49,7 +49,8 @@ def bytes_per_index() -> int:
     return 8 * sum(n for _, n in STAGES) + INDEX_BYTES * len(STAGES)
 
 
-def measure(res: int, t: float, batches: int, per_batch: int, serial=None) -> dict:
+def measure(res: int, t: float, batches: int, per_batch: int, serial=None,
+            workers: int = 1) -> dict:
     import numpy as np
     import taichi as ti
     from taichi_vp import pcg
@@ -67,6 +68,17 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None) -> di
         scal[pcg.ITS] = 0
         cg.scal.from_numpy(scal)
         ti.sync()
+        if workers > 1:     # the whole loop in one launch (pcg._cg_workers), capped
+            its = per_batch * pcg.UNROLL
+            cg.ctl.fill(0)
+            ti.sync()
+            t0 = time.perf_counter()
+            pcg._cg_workers(so.act, n, so.precond.diagonal, cg.r, cg.z, cg.p, cg.hp,
+                            so.dirn, cg.part2, cg.part2_v, cg.scal, cg.ctl, 0.0, its,
+                            *args, workers)
+            ti.sync()
+            assert int(cg.scal.to_numpy()[pcg.ITS]) == its
+            return (time.perf_counter() - t0) / its
         t0 = time.perf_counter()
         for _ in range(per_batch):
             pcg._cg_iteration(so.act, n, so.precond.diagonal, cg.r, cg.z, cg.p, cg.hp,
@@ -109,7 +121,7 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None) -> di
         np.copyto(out, big)
         tn.append(time.perf_counter() - t0)
     bw_mem = 16 * big.size / statistics.median(tn)
-    return dict(res=res, n=n, serial=serial, run_ms=1e3 * run,
+    return dict(res=res, n=n, serial=serial, workers=workers, run_ms=1e3 * run,
                 bytes=nbytes, bw_cache=bw_cache, bw_mem=bw_mem,
                 bound_cache_ms=1e3 * nbytes / bw_cache, bound_mem_ms=1e3 * nbytes / bw_mem)
 
@@ -122,6 +134,10 @@ def main(argv=None):
     ap.add_argument("--per-batch", type=int, default=40)
     ap.add_argument("--both", action="store_true",
                     help="also run each case with the other threading choice")
+    ap.add_argument("--workers", type=int, nargs="+", default=[1],
+                    help="also time the loop run by this many workers in one launch "
+                         "(pcg._cg_workers; 1: launched stage by stage, as in the solver "
+                         "with one worker)")
     ap.add_argument("--out", default="",
                     help="also write the table to this file (docs/bench_cg.md quotes the "
                          "tables, with what they show; it is not overwritten by default)")
@@ -130,10 +146,15 @@ def main(argv=None):
                             capture_output=True, text=True).stdout.strip()
     rows = []
     for r in args.res:
+        for k in args.workers:
+            if k > 1:
+                rows.append(measure(r, args.t, args.batches, args.per_batch, True, k))
         rows.append(measure(r, args.t, args.batches, args.per_batch))
         if args.both:
             rows.append(measure(r, args.t, args.batches, args.per_batch, not rows[-1]["serial"]))
     flags = f"--res {' '.join(map(str, args.res))}{' --both' if args.both else ''}"
+    if args.workers != [1]:
+        flags += f" --workers {' '.join(map(str, args.workers))}"
     lines = [f"Made by `python tools/bench_cg.py {flags}` at "
              f"commit `{commit}` on {platform.node()} ({platform.machine()}, "
              f"{os.cpu_count()} cores), CPU, f64; medians of {args.batches} batches of "
@@ -141,14 +162,15 @@ def main(argv=None):
              f"Bytes per listed index and iteration: {bytes_per_index()} "
              f"({sum(n for _, n in STAGES)} doubles over {len(STAGES)} stages, plus the "
              f"index list).", "",
-             "| cells | listed indices | threads | time per iteration (ms) | "
+             "| cells | listed indices | threads (workers) | time per iteration (ms) | "
              "bytes per iteration (MB) | copy bandwidth, "
              "same working set (GB/s) | bound (ms) | time / bound | memory bandwidth, "
              "256 MiB numpy copy (GB/s) | bound from it (ms) | time / it |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
-            f"| {r['res']} | {r['n']} | {1 if r['serial'] else os.cpu_count()} | "
+            f"| {r['res']} | {r['n']} | "
+            f"{(str(r['workers']) + ' (workers)') if r['workers'] > 1 else (1 if r['serial'] else os.cpu_count())} | "
             f"{r['run_ms']:.3f} | {r['bytes'] / 1e6:.2f} | "
             f"{r['bw_cache'] / 1e9:.1f} | {r['bound_cache_ms']:.3f} | "
             f"{r['run_ms'] / r['bound_cache_ms']:.2f} | {r['bw_mem'] / 1e9:.1f} | "
