@@ -467,6 +467,23 @@ def _stop() -> None:
         _PROCESS.close(timeout=120.0)
 
 
+def _yield_to_the_run() -> None:
+    """The run's own work comes first: the writer runs only on a core the run leaves idle
+    (Linux ``SCHED_IDLE``; elsewhere the lowest ``nice``). The CG's workers keep both cores
+    busy while they solve (taichi_vp.workers); a writer at nice 5 took a third of a core
+    from them and made the 50^3 slump's stress solve 36 % slower (docs/performance.md)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return
+    except (AttributeError, OSError):
+        pass
+    if hasattr(os, "nice"):
+        try:
+            os.nice(19)
+        except OSError:
+            pass
+
+
 def serve(answers_fd: int, expected: str) -> None:
     """The writer process: write the frames that arrive on stdin, in order; answer each on
     ``answers_fd`` (an :class:`_Answer`, after a first ``("hello", this file)``); end at
@@ -475,11 +492,7 @@ def serve(answers_fd: int, expected: str) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the run decides, the writer finishes
-    if hasattr(os, "nice"):
-        try:
-            os.nice(5)                               # the run's own work comes first
-        except OSError:
-            pass
+    _yield_to_the_run()
     out = os.fdopen(answers_fd, "wb")
     if _here() != expected:
         _send(out, 0, pickle.dumps(("another taichi_vp", _here())))
