@@ -468,18 +468,13 @@ def _stop() -> None:
 
 
 def _yield_to_the_run() -> None:
-    """The run's own work comes first: the writer runs only on a core the run leaves idle
-    (Linux ``SCHED_IDLE``; elsewhere the lowest ``nice``). The CG's workers keep both cores
-    busy while they solve (taichi_vp.workers); a writer at nice 5 took a third of a core
-    from them and made the 50^3 slump's stress solve 36 % slower (docs/performance.md)."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-        return
-    except (AttributeError, OSError):
-        pass
+    """The run's own work comes first: the writer runs at the lowest priority (nice 19).
+    The CG's workers keep both cores busy while they solve (taichi_vp.workers); a writer at
+    nice 5 took about a third of a core from them (docs/performance.md). (Not SCHED_IDLE:
+    under other load that can hold a frame back without end.)"""
     if hasattr(os, "nice"):
         try:
-            os.nice(19)
+            os.nice(19 - os.nice(0))
         except OSError:
             pass
 

@@ -44,8 +44,12 @@ RUNNING, CONVERGED, BREAKDOWN, CAPPED = 0, 1, 2, 3
 def cg_workers() -> int:
     """Workers of the CG loop with a diagonal preconditioner on a CPU (taichi_vp.workers):
     ``TAICHI_VP_CG_WORKERS`` if set, else 2 where Taichi's pool has two threads or more
-    (the number measured: docs/performance.md), else 1. With 1, or on a GPU, the loop is
-    launched as before (stages as loops, UNROLL iterations a launch)."""
+    (the number measured: docs/performance.md), else 1 (a sweep's points run Taichi on one
+    thread each). With 1, on a GPU, or where the loop's stages run in parallel loops
+    (parallel_min: from 30,000 listed indices on more than two threads), the loop is
+    launched as before (stages as loops, UNROLL iterations a launch). The workers spin
+    while they wait for each other: on a machine whose cores other work keeps busy, set
+    TAICHI_VP_CG_WORKERS=1."""
     if not backend.on_cpu():
         return 1
     env = os.environ.get("TAICHI_VP_CG_WORKERS", "").strip()
@@ -105,7 +109,7 @@ class PCG:
         serial = n < self.parallel_min
         _cg_init(act, n, grad, pinv, self.r, self.z, self.p, d, self.part, self.part2,
                  self.scal, fused, serial)
-        if fused and self.workers > 1:
+        if fused and self.workers > 1 and serial:
             if max_its < 1:
                 return 0, False
             self.ctl.fill(0)
@@ -288,11 +292,13 @@ def _cg_direction_chunk(c, workers, it, act: ti.template(), n, z: ti.template(),
                         p: ti.template(), part2_v: ti.template(), scal: ti.template(),
                         ctl: ti.template(), atol, max_its):
     """Stage 0 of iteration it, chunk c: stop (converged, capped) or p = z + beta p."""
-    rz = scal[RZ_NEXT]
-    rr = 0.0 * rz
-    beta = 0.0 * rz
+    rz = 0.0 * atol
+    rr = 0.0 * atol
+    beta = 0.0 * atol
     state = RUNNING
-    if it > 0:
+    if it == 0:
+        rz = scal[RZ_NEXT]
+    else:
         sums = wk.sum_blocks(part2_v, n)
         rr = sums[0]
         rz = sums[1]
@@ -314,6 +320,9 @@ def _cg_direction_chunk(c, workers, it, act: ti.template(), n, z: ti.template(),
             scal[RZ] = rz
             scal[BETA] = beta
             scal[ITS] = it
+            if it > 0:     # (as _cg_iteration leaves them, should this iteration break down)
+                scal[RR] = rr
+                scal[RZ_NEXT] = rz
         b0, b1 = wk.listed_blocks(c, workers, n)
         for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
             I = act[k]

@@ -58,12 +58,14 @@ def is_worker(w):
 
 @ti.func
 def wait_done(ctl: ti.template(), target):
-    """Spin until ctl[DONE] >= target; False (and ctl[ERROR], ctl[STOP] set) past the
-    bound."""
+    """Spin until ctl[DONE] >= target or ctl[STOP] is set (the loop is over: the caller
+    reads it next); False (and ctl[ERROR], ctl[STOP] set) past the bound."""
     ok = True
     spins = 0
     while ti.atomic_add(ctl[DONE], 0) < target:
         spins += 1
+        if spins % 1024 == 0 and stopped(ctl):
+            break
         if spins >= SPIN_LIMIT:
             ti.atomic_max(ctl[ERROR], 1)
             ti.atomic_max(ctl[STOP], 1)

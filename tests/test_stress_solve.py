@@ -308,21 +308,36 @@ def test_cg_workers_give_the_same_solve(walls):
     assert b2[0] == b3[0] and np.array_equal(b2[1], b3[1])
 
 
-def test_cg_workers_report_the_cap_and_the_iterations(collapse):
-    """With the workers the CG loop stops at max_its with its state (not converged) and
-    the iterations it ran, as the loop launched stage by stage does."""
+def test_cg_workers_report_the_cap_and_the_iterations(collapse, monkeypatch):
+    """With the workers the CG loop stops at max_its, not converged (state CAPPED), with
+    the iterations it ran and the same direction d as the loop launched stage by stage;
+    max_its 0 runs none. TAICHI_VP_CG_WORKERS picks the workers, a bad value is a clear
+    error."""
     grid, solver = collapse
     solver.set_rheology(MODELS["newtonian"])
     solver.reset_stress()
     solver.set_ustar(0.0, 0.0, -G * 0.01)
     solver.solve(0.01)         # coefficients and list current
-    got = []
-    for workers in (1, 2):
-        solver.cg.workers = workers
-        solver.dirn.fill(0)
-        got.append(solver.cg.solve(solver.act, solver.n_act, solver.hessian_args(0.01),
-                                   solver.precond, solver.grad, solver.dirn, 0.0, 7))
-        got.append(solver.cg.solve(solver.act, solver.n_act, solver.hessian_args(0.01),
-                                   solver.precond, solver.grad, solver.dirn, 0.0, 0))
-    solver.cg.workers = pcg.cg_workers()
+    got, dirs = [], []
+    try:
+        for workers in (1, 2):
+            solver.cg.workers = workers
+            for cap in (7, 0):
+                solver.dirn.fill(0)
+                got.append(solver.cg.solve(solver.act, solver.n_act,
+                                           solver.hessian_args(0.01), solver.precond,
+                                           solver.grad, solver.dirn, 0.0, cap))
+                if cap:
+                    dirs.append(solver.dirn.to_numpy())
+                    assert int(solver.cg.scal.to_numpy()[pcg.STATE]) == pcg.CAPPED
+    finally:
+        solver.cg.workers = pcg.cg_workers()
     assert got == [(7, False), (0, False)] * 2
+    assert np.abs(dirs[0]).max() > 0
+    assert np.abs(dirs[1] - dirs[0]).max() <= 1e-10 * np.abs(dirs[0]).max()
+    monkeypatch.setenv("TAICHI_VP_CG_WORKERS", "3")
+    assert pcg.cg_workers() == 3
+    for bad in ("0", "two", "99"):
+        monkeypatch.setenv("TAICHI_VP_CG_WORKERS", bad)
+        with pytest.raises(ValueError, match="TAICHI_VP_CG_WORKERS"):
+            pcg.cg_workers()

@@ -17,6 +17,11 @@ CG's working set, run the same way as the CG kernel (one thread below pcg.parall
 listed indices), and by numpy on 256 MiB (memory, not cache). The
 kernel's launches include its Python-side argument handling (the iterations run
 ``pcg.UNROLL`` to a launch, as in the solver).
+
+``--workers 2`` also times the loop as the solver runs it where Taichi's pool has two
+threads: by two workers, the whole loop in one launch (``pcg._cg_workers``, capped at the
+batch's iterations); its bound takes both bandwidths times the workers (as if each core
+copied at one thread's rate: a bound two cores' shared caches and memory may not reach).
 """
 
 import argparse
@@ -112,7 +117,10 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None,
         ti.sync()
         times.append((time.perf_counter() - t0) / per_batch)
     t_copy = statistics.median(times)
-    bw_cache = 16 * size / t_copy
+    # the workers' rows: as if each worker copied at one thread's bandwidth (a bound the
+    # two cores' shared caches and memory may not reach; a one-launch parallel copy of a few
+    # MB would mostly time the pool's dispatch)
+    bw_cache = 16 * size / t_copy * workers
     big = np.ones(32 * 1024 * 1024)
     out = np.empty_like(big)
     tn = []
@@ -120,7 +128,7 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None,
         t0 = time.perf_counter()
         np.copyto(out, big)
         tn.append(time.perf_counter() - t0)
-    bw_mem = 16 * big.size / statistics.median(tn)
+    bw_mem = 16 * big.size / statistics.median(tn) * workers
     return dict(res=res, n=n, serial=serial, workers=workers, run_ms=1e3 * run,
                 bytes=nbytes, bw_cache=bw_cache, bw_mem=bw_mem,
                 bound_cache_ms=1e3 * nbytes / bw_cache, bound_mem_ms=1e3 * nbytes / bw_mem)
