@@ -80,16 +80,19 @@ def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: 
 
 
 @ti.func
+def _ghost_line(vel: ti.template(), walls, d: ti.template(), p, q):
+    """Line (p, q) across axis d: the low wall's kind, the ghost factors of the two walls,
+    and the storage indices of its first and last faces and of its two ghosts."""
+    nd = vel.shape[d] - 2 * PAD - 1
+    return (walls[2 * d], _factor(walls[2 * d]), _factor(walls[2 * d + 1]),
+            _at(d, PAD, p, q), _at(d, PAD + nd - 1, p, q), _at(d, PAD - 1, p, q),
+            _at(d, PAD + nd, p, q))
+
+
+@ti.func
 def fill_face_ghost_at(vel: ti.template(), walls, d: ti.template(), p, q):
     """The ghost faces of line (p, q) across axis d (one point of a ghost fill's plane)."""
-    nd = vel.shape[d] - 2 * PAD - 1
-    kind_lo = walls[2 * d]
-    fl = _factor(walls[2 * d])
-    fh = _factor(walls[2 * d + 1])
-    i_first = _at(d, PAD, p, q)
-    i_last = _at(d, PAD + nd - 1, p, q)
-    i_low = _at(d, PAD - 1, p, q)
-    i_high = _at(d, PAD + nd, p, q)
+    kind_lo, fl, fh, i_first, i_last, i_low, i_high = _ghost_line(vel, walls, d, p, q)
     for c in ti.static(range(3)):
         if ti.static(c == d):
             # (a branch-free select: Taichi 1.7 mis-compiles two ifs on one condition here)
@@ -113,14 +116,7 @@ def _fold_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: 
 @ti.func
 def fold_face_ghost_at(vel: ti.template(), walls, d: ti.template(), p, q):
     """The fold of line (p, q)'s ghost faces across axis d (one point of a fold's plane)."""
-    nd = vel.shape[d] - 2 * PAD - 1
-    kind_lo = walls[2 * d]
-    fl = _factor(walls[2 * d])
-    fh = _factor(walls[2 * d + 1])
-    i_first = _at(d, PAD, p, q)
-    i_last = _at(d, PAD + nd - 1, p, q)
-    i_low = _at(d, PAD - 1, p, q)
-    i_high = _at(d, PAD + nd, p, q)
+    kind_lo, fl, fh, i_first, i_last, i_low, i_high = _ghost_line(vel, walls, d, p, q)
     for c in ti.static(range(3)):
         if ti.static(c == d):
             is_p = kind_lo == PERIODIC

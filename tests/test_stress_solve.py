@@ -217,30 +217,43 @@ def test_multigrid_solves_the_pressure_with_fewer_iterations():
     assert counts["multigrid"] <= 0.5 * counts["jacobi"], counts
 
 
+def _solve_block(walls, model, configure, precond="jacobi"):
+    """A block in a closed (or x-periodic) box, pushed along x and falling: configure(solver)
+    before the solve; returns (CG iterations, velocity)."""
+    kinds = (vp.Walls.make("free_slip", x="periodic", z_minus="no_slip")
+             if walls == "periodic" else None)
+    grid = vp.MacGrid((6, 5, 8), 0.05, kinds)
+    block(grid, (0.0, 0.0, 0.0), (0.2, 0.15, 0.3))
+    solver = vp.StressSolver(grid, MODELS[model], RHO,
+                             vp.SolverOptions(tol=1e-8, preconditioner=precond))
+    configure(solver)
+    u, v, w = (np.zeros(s) for s in ((7, 5, 8), (6, 6, 8), (6, 5, 9)))
+    u[2:5] = 0.05
+    w[:] = -G * 0.01
+    solver.set_ustar(u, v, w)
+    info = solver.solve(0.01, warm_start=False)
+    assert info.converged, info
+    return info.cg_iterations, np.concatenate([f.ravel() for f in solver.velocity()])
+
+
+def _solve_with_workers(walls, model, workers):
+    return _solve_block(walls, model, lambda solver: setattr(solver.cg, "workers", workers))
+
+
 @pytest.mark.parametrize("precond", ["jacobi", "multigrid"])
 def test_parallel_kernels_give_the_serial_solve(precond):
     """The CG and Newton-loop kernels run on one thread below pcg.parallel_min() listed
-    indices (on a CPU of two threads: always) and in parallel otherwise (always on a GPU):
-    both give the same solve
-    to round-off (the sums are taken in the same order; the compiled loops may round
-    differently), so the GPU's path is exercised here. A race or a stage that misses a
-    barrier would be off by far more."""
+    indices (on a CPU of two threads: always; there the Jacobi CG loop by its workers) and
+    in parallel loops otherwise (always on a GPU): both give the same solve to round-off
+    (the sums are taken in the same order; the compiled loops may round differently), so
+    the GPU's path is exercised here. A race or a stage that misses a barrier would be off
+    by far more."""
     out = []
     for parallel_min in (10 ** 9, 0):
-        grid = vp.MacGrid((6, 5, 8), 0.05)
-        block(grid, (0.0, 0.0, 0.0), (0.2, 0.15, 0.3))
-        solver = vp.StressSolver(grid, MODELS["newtonian"], RHO,
-                                 vp.SolverOptions(tol=1e-8, preconditioner=precond))
-        solver.cg.parallel_min = parallel_min
-        assert solver.serial_kernels() == (parallel_min > 0)
-        u, v, w = (np.zeros(s) for s in ((7, 5, 8), (6, 6, 8), (6, 5, 9)))
-        u[2:5] = 0.05
-        w[:] = -G * 0.01
-        solver.set_ustar(u, v, w)
-        info = solver.solve(0.01, warm_start=False)
-        assert info.converged, info
-        out.append((info.cg_iterations, np.concatenate([f.ravel() for f in
-                                                        solver.velocity()])))
+        def serial_or_not(solver):
+            solver.cg.parallel_min = parallel_min
+            assert solver.serial_kernels() == (parallel_min > 0)
+        out.append(_solve_block("closed", "newtonian", serial_or_not, precond))
     assert abs(out[0][0] - out[1][0]) <= 2
     scale = np.abs(out[0][1]).max()
     assert np.abs(out[1][1] - out[0][1]).max() <= 1e-9 * scale
@@ -270,22 +283,6 @@ def test_multigrid_is_the_same_map_whatever_its_work_arrays_held(rng):
     for a in (pre.x0, pre.t0, pre.b0):
         a.from_numpy(np.full(a.shape, np.nan))   # (0 * NaN is NaN: nothing stale may be read)
     assert np.array_equal(apply(), clean)
-
-
-def _solve_with_workers(walls, model, workers):
-    kinds = (vp.Walls.make("free_slip", x="periodic", z_minus="no_slip")
-             if walls == "periodic" else None)
-    grid = vp.MacGrid((6, 5, 8), 0.05, kinds)
-    block(grid, (0.0, 0.0, 0.0), (0.2, 0.15, 0.3))
-    solver = vp.StressSolver(grid, MODELS[model], RHO, vp.SolverOptions(tol=1e-8))
-    solver.cg.workers = workers
-    u, v, w = (np.zeros(s) for s in ((7, 5, 8), (6, 6, 8), (6, 5, 9)))
-    u[2:5] = 0.05
-    w[:] = -G * 0.01
-    solver.set_ustar(u, v, w)
-    info = solver.solve(0.01, warm_start=False)
-    assert info.converged, info
-    return info.cg_iterations, np.concatenate([f.ravel() for f in solver.velocity()])
 
 
 @pytest.mark.parametrize("walls", ["closed", "periodic"])
