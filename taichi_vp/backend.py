@@ -52,11 +52,49 @@ def init(arch: str = "cpu", precision: str = "f64", *, debug: bool = False,
     cache = os.environ.get("TAICHI_VP_CACHE")
     if cache:
         kwargs["offline_cache_file_path"] = cache
+    if not debug:
+        _lighter_source_positions()
     ti.init(**kwargs)
     _state["arch"] = arch
     _state["precision"] = precision
     # what Taichi actually runs on (``gpu`` falls back to the CPU when there is none)
     _state["device"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+
+
+def _lighter_source_positions() -> None:
+    """Taichi 1.7 writes, for every node of a kernel's Python syntax tree it transforms, the
+    node's place in the source with its lines wrapped to 80 columns by ``textwrap`` and a
+    caret line under it, to attach to the code it generates (for its error messages). It
+    does so whether or not anything ever fails, and it does so in every process, since the
+    offline cache is looked up after the transform: it was 4.3 s of the 13 s a one-step
+    50^3 slump takes (13.1 / 12.3 s against 8.5 / 8.5 s, docs/performance.md). Here the
+    same header (file, line, function) and the node's first source line with its carets,
+    without the wrapping: the same messages but for lines past 80 columns and a node over
+    several lines, for a fraction of the time. ``init(debug=True)`` keeps Taichi's own.
+    Only for the Taichi it was written against (1.7); a no-op otherwise."""
+    try:
+        from taichi.lang.ast import ast_transformer_utils as atu
+        context = atu.ASTTransformerContext
+    except (ImportError, AttributeError):
+        return
+    if tuple(ti.__version__[:2]) != (1, 7) or getattr(context, "_taichi_vp_light", False):
+        return
+    original = context.get_pos_info
+
+    def get_pos_info(self, node):
+        try:
+            line = self.src[node.lineno - 1]
+            start = self.indent + node.col_offset
+            end = (self.indent + node.end_col_offset if node.lineno == node.end_lineno
+                   else len(line.rstrip()))
+            return (f'File "{self.file}", line {node.lineno + self.lineno_offset}, in '
+                    f'{self.func.func.__name__}:\n{line}\n'
+                    f'{" " * start}{"^" * max(end - start, 1)}\n')
+        except Exception:           # (whatever Taichi's context lacks: its own way)
+            return original(self, node)
+
+    context.get_pos_info = get_pos_info
+    context._taichi_vp_light = True
 
 
 def real():

@@ -23,7 +23,7 @@ from . import backend
 from .boundaries import NO_SLIP, PERIODIC
 from .layout import PAD, STRAIN_STENCIL, EDGE_CELLS, CELL_EDGES, STRESS_OFFSET
 from .reductions import CHUNK, sum_listed
-from .workers import split as workers_split
+from .workers import listed_blocks, split as workers_split
 
 walls_t = ti.types.vector(6, ti.i32)
 
@@ -375,7 +375,7 @@ def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
                     for p, q in ti.ndrange((p0, p1), x.shape[_OTHER[d][1]]):
                         fill_stress_ghost_at(x, walls, d, p, q)
     if st0 == 0:
-        b0, b1 = workers_split(c, workers, (n + CHUNK - 1) // CHUNK)
+        b0, b1 = listed_blocks(c, workers, n)
         for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
             I = act[k]
             tv[I] = _divergence_at(x, ws, I) * inv_h
@@ -386,7 +386,7 @@ def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
             for p, q in ti.ndrange((p0, p1), tv.shape[_OTHER[d][1]]):
                 fold_face_ghost_at(tv, walls, d, p, q)
     if st0 == 4:
-        b0, b1 = workers_split(c, workers, (n + CHUNK - 1) // CHUNK)
+        b0, b1 = listed_blocks(c, workers, n)
         for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
             I = act[k]
             tv2[I] = _scaled_at(tv, wf, I, sdt)
@@ -400,7 +400,7 @@ def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
                 for p, q in ti.ndrange((p0, p1), coef.shape[_OTHER[d][1]]):
                     fill_cell_ghost_at(coef, walls, d, p, q)
     if st0 == 8:
-        b0, b1 = workers_split(c, workers, (n + CHUNK - 1) // CHUNK)
+        b0, b1 = listed_blocks(c, workers, n)
         for b in range(b0, b1):
             s = 0.0 * inv_h
             for k in range(b * CHUNK, ti.min(n, (b + 1) * CHUNK)):

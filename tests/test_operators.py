@@ -90,3 +90,21 @@ def test_reductions_are_deterministic(rng):
     vals = {red.dot(a, a, grid.rows) for _ in range(5)}
     assert len(vals) == 1
     assert np.isclose(vals.pop(), (a.to_numpy() ** 2).sum(), rtol=1e-12)
+
+
+def test_a_kernel_error_still_names_its_file_line_and_code():
+    """taichi_vp.init makes Taichi's record of source positions lighter (backend.py): a
+    kernel that cannot compile must still be reported with its file, line, function and
+    the code under a caret line."""
+    import taichi as ti
+
+    @ti.kernel
+    def broken(a: ti.types.ndarray()):
+        for i in range(a.shape[0]):
+            a[i] = no_such_name_here + 1.0      # noqa: F821
+
+    with pytest.raises(Exception) as info:
+        broken(ti.ndarray(ti.f64, 4))
+    msg = str(info.value)
+    assert __file__.split("/")[-1] in msg and "line" in msg and "in broken" in msg
+    assert "no_such_name_here + 1.0" in msg and "^^^" in msg
