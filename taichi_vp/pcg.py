@@ -16,6 +16,11 @@ the host reads them back every ``check_every`` iterations (iterations launched a
 convergence leave d, r and the scalars as they are; only scratch arrays are rewritten). With a diagonal preconditioner ``z = P^-1 r`` and ``r.z`` are
 taken in the update stage and ``UNROLL`` iterations run per launch. Sums are taken in a
 fixed order, so CPU runs stay bit-reproducible.
+
+On a CPU whose pool has two threads or more, with a diagonal preconditioner, the whole loop
+is one launch instead, run by two workers that split each stage between them
+(:func:`_cg_workers`, :mod:`taichi_vp.workers`, :func:`cg_workers`): the same arithmetic,
+bit-identical whatever the number of workers.
 """
 
 import os
