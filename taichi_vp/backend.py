@@ -66,8 +66,8 @@ def _lighter_source_positions() -> None:
     node's place in the source with its lines wrapped to 80 columns by ``textwrap`` and a
     caret line under it, to attach to the code it generates (for its error messages). It
     does so whether or not anything ever fails, and it does so in every process, since the
-    offline cache is looked up after the transform: it was 4.3 s of the 13 s a one-step
-    50^3 slump takes (13.1 / 12.3 s against 8.5 / 8.5 s, docs/performance.md). Here the
+    offline cache is looked up after the transform: a one-step 50^3 slump took 11.0 /
+    10.7 s with it and 9.0 / 8.9 s with this (docs/performance.md). Here the
     same header (file, line, function) and the node's first source line with its carets,
     without the wrapping: the same messages but for lines past 80 columns and a node over
     several lines, for a fraction of the time. ``init(debug=True)`` keeps Taichi's own.

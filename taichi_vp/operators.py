@@ -354,6 +354,16 @@ def hess_chunk_stages(periodic: bool) -> int:
 
 
 @ti.func
+def _plane_chunk(c, workers, a: ti.template(), walls, d: ti.template(),
+                 point: ti.template()):
+    """point(a, walls, d, p, q) over chunk c of ``workers`` of a's plane across axis d
+    (split over the plane's first axis): a ghost fill or fold by a worker."""
+    p0, p1 = workers_split(c, workers, a.shape[_OTHER[d][0]])
+    for p, q in ti.ndrange((p0, p1), a.shape[_OTHER[d][1]]):
+        point(a, walls, d, p, q)
+
+
+@ti.func
 def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
                   sig: ti.template(), coef: ti.template(), ws: ti.template(),
                   wf: ti.template(), diag_b: ti.template(), tv: ti.template(),
@@ -371,9 +381,7 @@ def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
         if st0 < 0:
             for d in ti.static(range(3)):
                 if st0 == d - 3:
-                    p0, p1 = workers_split(c, workers, x.shape[_OTHER[d][0]])
-                    for p, q in ti.ndrange((p0, p1), x.shape[_OTHER[d][1]]):
-                        fill_stress_ghost_at(x, walls, d, p, q)
+                    _plane_chunk(c, workers, x, walls, d, fill_stress_ghost_at)
     if st0 == 0:
         b0, b1 = listed_blocks(c, workers, n)
         for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
@@ -382,9 +390,7 @@ def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
             _gamma_at(sig, x, coef, I)
     for j, d in ti.static(enumerate((2, 1, 0))):
         if st0 == 1 + j:
-            p0, p1 = workers_split(c, workers, tv.shape[_OTHER[d][0]])
-            for p, q in ti.ndrange((p0, p1), tv.shape[_OTHER[d][1]]):
-                fold_face_ghost_at(tv, walls, d, p, q)
+            _plane_chunk(c, workers, tv, walls, d, fold_face_ghost_at)
     if st0 == 4:
         b0, b1 = listed_blocks(c, workers, n)
         for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
@@ -392,13 +398,9 @@ def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
             tv2[I] = _scaled_at(tv, wf, I, sdt)
     for d in ti.static(range(3)):
         if st0 == 5 + d:
-            p0, p1 = workers_split(c, workers, tv2.shape[_OTHER[d][0]])
-            for p, q in ti.ndrange((p0, p1), tv2.shape[_OTHER[d][1]]):
-                fill_face_ghost_at(tv2, walls, d, p, q)
+            _plane_chunk(c, workers, tv2, walls, d, fill_face_ghost_at)
             if ti.static(periodic):
-                p0, p1 = workers_split(c, workers, coef.shape[_OTHER[d][0]])
-                for p, q in ti.ndrange((p0, p1), coef.shape[_OTHER[d][1]]):
-                    fill_cell_ghost_at(coef, walls, d, p, q)
+                _plane_chunk(c, workers, coef, walls, d, fill_cell_ghost_at)
     if st0 == 8:
         b0, b1 = listed_blocks(c, workers, n)
         for b in range(b0, b1):

@@ -269,9 +269,8 @@ def _cg_workers(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
             nh = ti.static(ops.hess_chunk_stages(periodic))
             s = 0
             while True:
-                if not wk.wait_done(ctl, s * workers):
-                    break
-                if wk.stopped(ctl):
+                wk.wait_done(ctl, s * workers)
+                if wk.stopped(ctl):      # (also set by a wait past its bound)
                     break
                 it = s // (nh + 2)
                 st = s % (nh + 2)

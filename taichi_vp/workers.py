@@ -59,7 +59,7 @@ def is_worker(w):
 @ti.func
 def wait_done(ctl: ti.template(), target):
     """Spin until ctl[DONE] >= target or ctl[STOP] is set (the loop is over: the caller
-    reads it next); False (and ctl[ERROR], ctl[STOP] set) past the bound."""
+    reads it next); past the bound set ctl[ERROR] and ctl[STOP] (and return False)."""
     ok = True
     spins = 0
     while ti.atomic_add(ctl[DONE], 0) < target:
