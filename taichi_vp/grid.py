@@ -36,6 +36,7 @@ from .solids import no_slip
 from .layout import PAD, STRAIN_STENCIL, EDGE_CELLS, STRESS_OFFSET, VELOCITY_OFFSET, \
     CELL_OFFSET, logical_extent, storage_shape
 from . import operators as ops
+from . import reductions as red
 
 FACE_AIR = 0
 FACE_FLUID = 1
@@ -84,7 +85,7 @@ class MacGrid:
         self.solid_vel = ti.Vector.ndarray(3, R, S)
         self.has_solids = False
         for a in (self.face_kind, self.u_solid, self.solid_cell, self.solid_vel):
-            a.fill(0)
+            red.zero(a)
         self.set_cell_fractions(np.zeros(shape))
 
     # -- geometry ------------------------------------------------------------------------

@@ -30,7 +30,7 @@ import taichi as ti
 from . import backend
 from . import operators as ops
 from . import workers as wk
-from .reductions import CHUNK, sum_listed
+from .reductions import CHUNK, sum_listed, zero
 
 # the scalars the CG loop keeps on the device
 RZ, BETA, ALPHA, RR, STATE, ITS, PAP, RZ_NEXT = range(8)
@@ -100,7 +100,7 @@ class PCG:
     def clear(self) -> None:
         """Zero the vectors (off the listed indices they must stay 0)."""
         for a in (self.r, self.z, self.p, self.hp):
-            a.fill(0)
+            zero(a)
 
     def solve(self, act, n: int, hessian_args, precond, grad, d, atol: float, max_its: int):
         """d = approximately -(Hess Phi)^-1 grad (d must be 0 on entry); returns

@@ -410,7 +410,7 @@ class StressSolver:
         self.n_act = int(ops.list_marked(self.mark, self.act, self.row_offsets))
         self.cg.clear()
         for a in (self.dirn, self.tv, self.tv2):
-            a.fill(0)
+            red.zero(a)
 
     def _dissipative_fallback(self, sdt, inv_h, gnorm):
         """After a solve that stopped short: the exact solution never has more kinetic

@@ -92,6 +92,24 @@ def test_reductions_are_deterministic(rng):
     assert np.isclose(vals.pop(), (a.to_numpy() ** 2).sum(), rtol=1e-12)
 
 
+def test_zero_clears_every_kind_of_array(rng):
+    """reductions.zero clears 3-D and 4-D arrays of scalars and vectors, every element
+    (the last row and column included), and nothing else."""
+    import taichi as ti
+    keep = ti.ndarray(ti.f64, (3, 4, 5))
+    keep.from_numpy(np.ones((3, 4, 5)))
+    for make, shape in ((lambda s: ti.ndarray(ti.f64, s), (3, 4, 5)),
+                        (lambda s: ti.Vector.ndarray(3, ti.f64, s), (3, 4, 5)),
+                        (lambda s: ti.ndarray(ti.i32, s), (2, 3, 4)),
+                        (lambda s: ti.Vector.ndarray(6, ti.f64, s), (2, 3, 4, 5))):
+        a = make(shape)
+        a.from_numpy(rng.uniform(1.0, 2.0, a.to_numpy().shape).astype(a.to_numpy().dtype))
+        assert np.all(a.to_numpy() != 0)
+        red.zero(a)
+        assert not np.any(a.to_numpy())
+    assert np.all(keep.to_numpy() == 1.0)
+
+
 def test_a_kernel_error_still_names_its_file_line_and_code():
     """taichi_vp.init makes Taichi's record of source positions lighter (backend.py): a
     kernel that cannot compile must still be reported with its file, line, function and
