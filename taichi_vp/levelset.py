@@ -58,6 +58,8 @@ from .solids import mirrored
 from .grid import FACE_SOLID
 from .layout import PAD
 from . import operators as ops
+from . import reductions as red
+from . import workers as wk
 
 FRACTION_RULES = ("paper", "supersample")
 PHI_RULES = ("closed", "nearest", "averaged")
@@ -143,7 +145,8 @@ def _solid_planes(x, solid: ti.template(), origin, h, radius):
 @ti.func
 def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), origin, h,
                      radius, walls, mirror, box, p, solid: ti.template(),
-                     with_solids: ti.template()):
+                     with_solids: ti.template(), spare: ti.template(), chunk,
+                     chunks: ti.template()):
     """Kernel sums of particle p, and of its mirror images across the box walls within
     ``radius`` (a wall is not a surface: the fluid continues beyond it by symmetry); with
     solids, also across the nearest face of a solid cell along each axis (the same for an
@@ -188,19 +191,29 @@ def _average_scatter(x: ti.template(), ksum: ti.template(), kx: ti.template(), o
                 L, inside = _window_cell(L, n, walls)
                 if inside and s2 < 1.0:
                     k = (1.0 - s2) ** 3
-                    ksum[L + PAD] += k
-                    kx[L + PAD] += k * rel           # weighted (x_c - x_p): no wrap issues
+                    wk.scatter_add(ksum, spare, chunk, L + PAD, -1, 0, k, chunks)
+                    # weighted (x_c - x_p): no wrap issues
+                    for d in ti.static(range(3)):
+                        wk.scatter_add(kx, spare, chunk, L + PAD, d, 1, k * rel[d], chunks)
 
 
 @ti.kernel
 def _average(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarray(),
-             origin: vec3, h: float, radius: float, walls: ops.walls_t, mirror: ops.walls_t,
-             box: vec3, serial: ti.template(), solid: ti.types.ndarray(),
-             with_solids: ti.template()):
-    ti.loop_config(serialize=serial)
-    for p in range(x.shape[0]):
-        _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p, solid,
-                         with_solids)
+             spare: ti.types.ndarray(), origin: vec3, h: float, radius: float,
+             walls: ops.walls_t, mirror: ops.walls_t, box: vec3, chunks: ti.template(),
+             solid: ti.types.ndarray(), with_solids: ti.template()):
+    if ti.static(chunks == 0):
+        for p in range(x.shape[0]):
+            _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p, solid,
+                             with_solids, spare, 0, 0)
+    else:
+        for w in range(chunks * wk.BLOCK):
+            if wk.is_worker(w):
+                c = w // wk.BLOCK
+                lo, hi = wk.split(c, chunks, x.shape[0])
+                for p in range(lo, hi):
+                    _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p,
+                                     solid, with_solids, spare, c, chunks)
 
 
 @ti.kernel
@@ -237,7 +250,7 @@ def _min_into(a: ti.types.ndarray(), out: ti.types.ndarray()):
 
 
 def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_nearest=None,
-                 deterministic=True, solid=None):
+                 deterministic=True, solid=None, spare=None):
     """Step 1, ``averaged`` rule (Zhu & Bridson 2005): ``|x - xbar| - rbar``, xbar the
     (1 - s^2)^3-weighted mean of the particles within ``rule.radius`` of the cell centre,
     and in the air turned into a distance by the flat surface's profile (``rule``, an
@@ -246,12 +259,17 @@ def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_n
     of that and the nearest-particle rule with radius r_nearest. ``mirror``: 1 on the window
     sides that are box walls (particles are mirrored there: a wall is not a surface);
     ``box``: the box size (m); ``ksum`` and ``kx`` are scratch. ``deterministic`` sums in
-    particle order (bit-reproducible), else with atomics (GPU). ``solid``: the window's
-    solid cells (MacGrid.solid_cell), across whose faces particles are mirrored too."""
-    ksum.fill(0)
-    kx.fill(0)
-    _average(x, ksum, kx, origin, h, rule.radius, walls, mirror, box, bool(deterministic),
-             phi if solid is None else solid, solid is not None)
+    particle order (bit-reproducible; with ``spare``, from workers.scatter_spare, in
+    workers.SCATTER_CHUNKS chunks on the pool's threads), else with atomics (GPU).
+    ``solid``: the window's solid cells (MacGrid.solid_cell), across whose faces particles
+    are mirrored too."""
+    chunks = wk.scatter_chunks(deterministic, spare)
+    for a in (ksum, kx) + ((spare,) if chunks > 1 else ()):
+        red.zero(a)
+    _average(x, ksum, kx, kx if spare is None else spare, origin, h, rule.radius, walls,
+             mirror, box, chunks, phi if solid is None else solid, solid is not None)
+    wk.add_spare(ksum, spare, chunks, 0, 0)
+    wk.add_spare(kx, spare, chunks, 1, 3)
     if r_nearest is None:
         _average_phi(ksum, kx, phi, rule.rbar, cap, rule.table, rule.z0, rule.dz)
     else:

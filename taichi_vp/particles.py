@@ -39,6 +39,8 @@ import taichi as ti
 from .boundaries import PERIODIC
 from .layout import PAD, VELOCITY_OFFSET
 from . import operators as ops
+from . import reductions as red
+from . import workers as wk
 
 TRANSFERS = ("pic", "apic")
 
@@ -270,7 +272,8 @@ def _wrap(L, n, walls):
 
 @ti.func
 def _scatter(x: ti.template(), v: ti.template(), C: ti.template(), acc: ti.template(),
-             wsum: ti.template(), origin, inv_h, walls, p, affine: ti.template()):
+             wsum: ti.template(), origin, inv_h, walls, p, affine: ti.template(),
+             spare: ti.template(), chunk, chunks: ti.template()):
     n = ops._sizes(acc)
     h = 1.0 / inv_h
     for c in ti.static(range(3)):
@@ -294,17 +297,26 @@ def _scatter(x: ti.template(), v: ti.template(), C: ti.template(), acc: ti.templ
                 if L[d] < -PAD or L[d] > n[d] + PAD:
                     inside = False
             if inside:
-                acc[L + PAD][c] += wgt * val
-                wsum[L + PAD][c] += wgt
+                wk.scatter_add(acc, spare, chunk, L + PAD, c, 0, wgt * val, chunks)
+                wk.scatter_add(wsum, spare, chunk, L + PAD, c, 3, wgt, chunks)
 
 
 @ti.kernel
 def _p2g(x: ti.types.ndarray(), v: ti.types.ndarray(), C: ti.types.ndarray(),
-         acc: ti.types.ndarray(), wsum: ti.types.ndarray(), origin: vec3, inv_h: float,
-         walls: ops.walls_t, serial: ti.template(), affine: ti.template()):
-    ti.loop_config(serialize=serial)
-    for p in range(x.shape[0]):
-        _scatter(x, v, C, acc, wsum, origin, inv_h, walls, p, affine)
+         acc: ti.types.ndarray(), wsum: ti.types.ndarray(), spare: ti.types.ndarray(),
+         origin: vec3, inv_h: float, walls: ops.walls_t, chunks: ti.template(),
+         affine: ti.template()):
+    if ti.static(chunks == 0):
+        for p in range(x.shape[0]):
+            _scatter(x, v, C, acc, wsum, origin, inv_h, walls, p, affine, spare, 0, 0)
+    else:
+        for w in range(chunks * wk.BLOCK):
+            if wk.is_worker(w):
+                c = w // wk.BLOCK
+                lo, hi = wk.split(c, chunks, x.shape[0])
+                for p in range(lo, hi):
+                    _scatter(x, v, C, acc, wsum, origin, inv_h, walls, p, affine, spare, c,
+                             chunks)
 
 
 @ti.kernel
@@ -322,15 +334,20 @@ def _normalise(acc: ti.types.ndarray(), wsum: ti.types.ndarray(), vel: ti.types.
 
 
 def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, deterministic=True,
-                      C=None):
+                      C=None, spare=None):
     """The weighted average of particle velocities on the window's faces into ``vel``;
     ``known`` = 1 where some particle reached the face (wall-normal faces are 0 and unknown).
-    ``deterministic`` sums in particle order (bit-reproducible); else atomics (GPU).
-    With ``C`` (APIC's affine matrices) a particle brings v_p^c + C_p[c, :] . (x_i - x_p)."""
-    acc.fill(0)
-    wsum.fill(0)
-    _p2g(x, v, v if C is None else C, acc, wsum, origin, inv_h, walls, bool(deterministic),
-         C is not None)
+    ``deterministic`` sums in particle order (bit-reproducible; with ``spare``, from
+    workers.scatter_spare, in workers.SCATTER_CHUNKS chunks on the pool's threads); else
+    atomics (GPU). With ``C`` (APIC's affine matrices) a particle brings
+    v_p^c + C_p[c, :] . (x_i - x_p)."""
+    chunks = wk.scatter_chunks(deterministic, spare)
+    for a in (acc, wsum) + ((spare,) if chunks > 1 else ()):
+        red.zero(a)
+    _p2g(x, v, v if C is None else C, acc, wsum, acc if spare is None else spare, origin,
+         inv_h, walls, chunks, C is not None)
+    wk.add_spare(acc, spare, chunks, 0, 3)
+    wk.add_spare(wsum, spare, chunks, 3, 3)
     _normalise(acc, wsum, vel, known, walls)
 
 

@@ -40,6 +40,7 @@ from .solids import check_solids, solid_cells
 from .stress_solve import StressSolver, SolverOptions
 from . import operators as ops
 from . import reductions as red
+from . import workers as wk
 
 
 class SceneError(ValueError):
@@ -299,6 +300,7 @@ class _Window:
     u_mid: object         # the mean velocity the particles move through
     mirror: object        # 1 on the window sides that are box walls
     open_walls: object    # 1 on the sides whose wall faces take extrapolated air velocity
+    spare: object         # the particle scatters' second chunk (workers.scatter_spare; GPU: None)
 
     def origin(self, h):
         return ti.Vector([float(self.lo[d] * h) for d in range(3)])
@@ -481,7 +483,8 @@ class Simulation:
                        ti.ndarray(ti.i32, S), ti.Vector.ndarray(3, R, S),
                        ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, ti.i32, S),
                        ti.Vector.ndarray(3, R, S), ti.Vector.ndarray(3, R, S),
-                       ti.Vector(mirror, dt=ti.i32), ti.Vector(open_walls, dt=ti.i32))
+                       ti.Vector(mirror, dt=ti.i32), ti.Vector(open_walls, dt=ti.i32),
+                       wk.scatter_spare(R, S) if self.deterministic else None)
 
     # -- checkpoints ---------------------------------------------------------------------
     def state(self) -> dict:
@@ -545,7 +548,7 @@ class Simulation:
                             self.averaged, self.cap, w.grid.walls_vec, w.mirror, self.box_vec,
                             self.radius if sc.phi_rule == "closed" else None,
                             self.deterministic,
-                            w.grid.solid_cell if w.grid.has_solids else None)
+                            w.grid.solid_cell if w.grid.has_solids else None, w.spare)
         else:
             ls.phi_from_particles(self.x, w.phi, origin, self.h, self.radius, self.cap,
                                   w.grid.walls_vec)
@@ -737,7 +740,8 @@ class Simulation:
     def _particles_to_grid(self):
         w = self.win
         pt.particles_to_grid(self.x, self.v, w.acc, w.wsum, w.u_adv, w.tag, w.origin(self.h),
-                             self.inv_h, w.grid.walls_vec, self.deterministic, self.C)
+                             self.inv_h, w.grid.walls_vec, self.deterministic, self.C,
+                             w.spare)
 
     def run_to(self, t: float):
         while self.t < t - 1e-12 * max(1.0, t):

@@ -116,3 +116,87 @@ def sum_blocks(part2: ti.template(), n):
     for c in range((n + CHUNK - 1) // CHUNK):
         total += part2[c]
     return total
+
+
+# -- particle scatters in particle order, by chunks ------------------------------------
+# A scatter of particles onto the grid (particles.particles_to_grid,
+# levelset.phi_averaged) adds into cells many particles share. In one parallel loop that
+# takes atomics, whose order, and so whose round-off, changes from run to run (the GPU
+# way). Here the particles are cut into SCATTER_CHUNKS chunks in particle order, each a task
+# of the pool (the first iteration of a block of BLOCK, as the workers above), which sums
+# its particles in order: chunk 0 into the output, chunk c > 0 into its own spare array
+# (spare[c - 1]), with plain loads and stores, since nothing else writes there. The spares
+# are then added to the output in chunk order (add_spare). The number of chunks is fixed,
+# not the pool's threads, so a run gives the same bits on any CPU (on one thread the
+# chunks run one after the other).
+SCATTER_CHUNKS = 2
+SPARE_WIDTH = 6      # what a chunk sums per storage index: up to two 3-vectors
+
+
+def scatter_spare(real, storage, chunks: int = SCATTER_CHUNKS):
+    """The spare sums of chunks 1 .. chunks - 1 (chunks >= 2) of a scatter over arrays of
+    shape ``storage`` (zeroed by the scatter that uses them)."""
+    if int(chunks) < 2:
+        raise ValueError(f"a scatter's spare is for 2 chunks or more, got {chunks}")
+    return ti.Vector.ndarray(SPARE_WIDTH, real, (int(chunks) - 1,) + tuple(storage))
+
+
+def scatter_chunks(deterministic: bool, spare) -> int:
+    """The chunks of a scatter: 0 (not deterministic: atomics), 1 (no spare: one task,
+    every particle in order) or the spare's chunks and one."""
+    if not deterministic:
+        return 0
+    return 1 if spare is None else spare.shape[0] + 1
+
+
+@ti.func
+def scatter_add(out: ti.template(), spare: ti.template(), chunk, J, k: ti.template(),
+                first: ti.template(), value, chunks: ti.template()):
+    """Add value to out[J] (k < 0: a scalar array) or to its component k, for chunk
+    ``chunk`` of ``chunks``: 0 chunks (one parallel loop), an atomic add into out; else,
+    in a chunk's own task, a load and a store: chunk 0 into out, chunk c > 0 into
+    spare[c - 1, J][first + max(k, 0)] (with one chunk spare is never read)."""
+    if ti.static(chunks == 0):
+        if ti.static(k < 0):
+            out[J] += value
+        else:
+            out[J][k] += value
+    elif ti.static(chunks == 1):
+        _add_plain(out, J, k, value)
+    else:
+        if chunk == 0:
+            _add_plain(out, J, k, value)
+        else:
+            q = ti.static(first + max(k, 0))
+            s = chunk - 1
+            spare[s, J[0], J[1], J[2]][q] = spare[s, J[0], J[1], J[2]][q] + value
+
+
+@ti.func
+def _add_plain(out: ti.template(), J, k: ti.template(), value):
+    if ti.static(k < 0):
+        out[J] = out[J] + value
+    else:
+        out[J][k] = out[J][k] + value
+
+
+@ti.kernel
+def _add_spare(out: ti.types.ndarray(), spare: ti.types.ndarray(), chunks: ti.i32,
+               first: ti.template(), width: ti.template()):
+    for i, j in ti.ndrange(out.shape[0], out.shape[1]):      # by rows (reductions.zero)
+        for k in range(out.shape[2]):
+            s = out[i, j, k]
+            for c in range(chunks - 1):
+                if ti.static(width == 0):
+                    s += spare[c, i, j, k][first]
+                else:
+                    for q in ti.static(range(width)):
+                        s[q] += spare[c, i, j, k][first + q]
+            out[i, j, k] = s
+
+
+def add_spare(out, spare, chunks: int, first: int, width: int) -> None:
+    """out += the spare sums of chunks 1 .. chunks - 1, in chunk order: components
+    ``first .. first + width`` (width 0: out is a scalar array, component ``first``)."""
+    if chunks > 1:
+        _add_spare(out, spare, chunks, first, width)

@@ -77,6 +77,41 @@ def test_trilinear_transfers_reproduce_linear_fields():
         assert (tag[..., c] == 1).sum() > 20
 
 
+def test_particle_scatters_by_chunks_sum_in_a_fixed_order():
+    """P2G and the averaged rule's kernel sums by chunks of particles (each chunk a task of
+    the pool, workers.scatter_add): the same sums as every particle in order, to
+    round-off, with 2 and 3 chunks (particles mirrored at the walls included); the same
+    bits every time for a given number of chunks (the spare left dirty by the last call)."""
+    from taichi_vp import workers as wk
+    h, n = 0.1, (6, 5, 7)
+    grid, a = _window(n, h)
+    rng = np.random.default_rng(11)
+    xs = rng.uniform(0.0, 1.0, size=(3000, 3)) * np.array(n) * h
+    x, v = _to_ti(xs), _to_ti(rng.normal(size=(3000, 3)))
+    box = ti.Vector([n[d] * h for d in range(3)])
+    mirror = ti.Vector([1, 0, 1, 1, 0, 1], dt=ti.i32)
+    rule = ls.AveragedRule(h, 3, 2 * h)
+
+    def both(spare):
+        pt.particles_to_grid(x, v, a["acc"], a["wsum"], a["vel"], a["tag"], ORIGIN, 1.0 / h,
+                             grid.walls_vec, spare=spare)
+        ls.phi_averaged(x, a["phi"], a["tmp"], a["acc"], ORIGIN, h, rule, 8 * h,
+                        grid.walls_vec, mirror, box, spare=spare)
+        return a["vel"].to_numpy(), a["phi"].to_numpy()
+
+    vel1, phi1 = both(None)
+    assert np.abs(vel1).max() > 0.1 and (phi1 < 0).sum() > 50
+    for chunks in (2, 3):
+        spare = wk.scatter_spare(ti.f64, grid.storage, chunks)
+        vel, phi = both(spare)
+        np.testing.assert_allclose(vel, vel1, rtol=0, atol=1e-13 * np.abs(vel1).max())
+        np.testing.assert_allclose(phi, phi1, rtol=0, atol=1e-13)
+        again = both(spare)
+        assert np.array_equal(again[0], vel) and np.array_equal(again[1], phi)
+    with pytest.raises(ValueError, match="2 chunks or more"):
+        wk.scatter_spare(ti.f64, grid.storage, 1)
+
+
 def test_advection_is_second_order_in_a_rotation():
     """A solid rotation (linear field, so interpolation is exact): midpoint RK2 in 5 sub-steps
     keeps the radius to O(dt^3) per step: one quarter turn in 10 steps changes it < 1e-3."""
