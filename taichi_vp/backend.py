@@ -54,6 +54,7 @@ def init(arch: str = "cpu", precision: str = "f64", *, debug: bool = False,
         kwargs["offline_cache_file_path"] = cache
     if not debug:
         _lighter_source_positions()
+        _sources_read_once()
     ti.init(**kwargs)
     _state["arch"] = arch
     _state["precision"] = precision
@@ -95,6 +96,36 @@ def _lighter_source_positions() -> None:
 
     context.get_pos_info = get_pos_info
     context._taichi_vp_light = True
+
+
+def _sources_read_once() -> None:
+    """Taichi 1.7 reads a function's source again each time a kernel inlines it (a kernel
+    that calls a Taichi function at ten places reads it ten times): ``inspect``'s source
+    lookup, which tokenizes the module from the function's first line to its end, and
+    ``textwrap.fill`` on every line. The 50^3 slump's start compiles 80 kernels that
+    inline Taichi functions 1,024 times; that was about a fifth of the time Taichi spends
+    turning them into its IR, in every process (the offline cache is looked up after that
+    IR is built). Here both are remembered per function and per line, which is the same
+    text for as long as the process runs. Only for Taichi 1.7; ``init(debug=True)`` keeps
+    Taichi's own."""
+    import functools
+    import textwrap
+    import types
+    try:
+        from taichi.lang import kernel_impl as ki
+    except ImportError:
+        return
+    if tuple(ti.__version__[:2]) != (1, 7) or getattr(ki, "_taichi_vp_read_once", False):
+        return
+    if not all(callable(getattr(ki, name, None)) for name in ("getsourcefile",
+                                                              "getsourcelines")):
+        return
+    ki.getsourcefile = functools.lru_cache(maxsize=None)(ki.getsourcefile)
+    ki.getsourcelines = functools.lru_cache(maxsize=None)(ki.getsourcelines)
+    ki.textwrap = types.SimpleNamespace(
+        fill=functools.lru_cache(maxsize=None)(textwrap.fill),
+        dedent=functools.lru_cache(maxsize=None)(textwrap.dedent))
+    ki._taichi_vp_read_once = True
 
 
 def real():
