@@ -41,7 +41,10 @@ def _clean(obj):
 
 
 def write_particles(path: str, positions: np.ndarray, velocities: np.ndarray) -> None:
-    """Particles as VTK vertices with point data ``velocity`` (m/s) and ``speed``."""
+    """Particles as VTK vertices with point data ``velocity`` (m/s) and ``speed``; binary,
+    not compressed: zlib took 120 ms for the 37,126 particles of the 50^3 slump (2.75 MB)
+    against 9 ms without (3.96 MB), and it was most of the frame writer's time, which fell
+    behind the run (docs/performance.md)."""
     import meshio
 
     n = len(positions)
@@ -50,7 +53,7 @@ def write_particles(path: str, positions: np.ndarray, velocities: np.ndarray) ->
                        point_data={"velocity": np.asarray(velocities, dtype=float),
                                    "speed": np.linalg.norm(velocities, axis=1)})
     tmp = path[:-4] + ".tmp.vtu"
-    mesh.write(tmp, binary=True)
+    mesh.write(tmp, binary=True, compression=None)
     _replace(tmp, path)
 
 
