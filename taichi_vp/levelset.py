@@ -208,12 +208,10 @@ def _average(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarr
                              with_solids, spare, 0, 0)
     else:
         for w in range(chunks * wk.BLOCK):
-            if wk.is_worker(w):
-                c = w // wk.BLOCK
-                lo, hi = wk.split(c, chunks, x.shape[0])
-                for p in range(lo, hi):
-                    _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p,
-                                     solid, with_solids, spare, c, chunks)
+            c, lo, hi = wk.scatter_chunk(w, chunks, x.shape[0])
+            for p in range(lo, hi):
+                _average_scatter(x, ksum, kx, origin, h, radius, walls, mirror, box, p, solid,
+                                 with_solids, spare, c, chunks)
 
 
 @ti.kernel

@@ -311,12 +311,9 @@ def _p2g(x: ti.types.ndarray(), v: ti.types.ndarray(), C: ti.types.ndarray(),
             _scatter(x, v, C, acc, wsum, origin, inv_h, walls, p, affine, spare, 0, 0)
     else:
         for w in range(chunks * wk.BLOCK):
-            if wk.is_worker(w):
-                c = w // wk.BLOCK
-                lo, hi = wk.split(c, chunks, x.shape[0])
-                for p in range(lo, hi):
-                    _scatter(x, v, C, acc, wsum, origin, inv_h, walls, p, affine, spare, c,
-                             chunks)
+            c, lo, hi = wk.scatter_chunk(w, chunks, x.shape[0])
+            for p in range(lo, hi):
+                _scatter(x, v, C, acc, wsum, origin, inv_h, walls, p, affine, spare, c, chunks)
 
 
 @ti.kernel

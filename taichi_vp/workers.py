@@ -150,6 +150,18 @@ def scatter_chunks(deterministic: bool, spare) -> int:
 
 
 @ti.func
+def scatter_chunk(w, chunks: ti.template(), n):
+    """In iteration w of a scatter's ``for w in range(chunks * BLOCK)``: (c, first, end),
+    the particles [first, end) of chunk c = w // BLOCK for its worker iteration, an empty
+    range for the others."""
+    c = w // BLOCK
+    lo, hi = split(c, chunks, n)
+    if not is_worker(w):
+        hi = lo
+    return c, lo, hi
+
+
+@ti.func
 def scatter_add(out: ti.template(), spare: ti.template(), chunk, J, k: ti.template(),
                 first: ti.template(), value, chunks: ti.template()):
     """Add value to out[J] (k < 0: a scalar array) or to its component k, for chunk
