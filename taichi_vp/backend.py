@@ -106,8 +106,8 @@ def _sources_read_once() -> None:
     inline Taichi functions 1,024 times; that was about a fifth of the time Taichi spends
     turning them into its IR, in every process (the offline cache is looked up after that
     IR is built). Here both are remembered per function and per line, which is the same
-    text for as long as the process runs. Only for Taichi 1.7; ``init(debug=True)`` keeps
-    Taichi's own."""
+    text for as long as the process runs. Only for Taichi 1.7; ``init(debug=True)`` as the
+    process's first ``init`` keeps Taichi's own (neither patch is undone later)."""
     import functools
     import textwrap
     import types
@@ -120,8 +120,13 @@ def _sources_read_once() -> None:
     if not all(callable(getattr(ki, name, None)) for name in ("getsourcefile",
                                                               "getsourcelines")):
         return
-    ki.getsourcefile = functools.lru_cache(maxsize=None)(ki.getsourcefile)
-    ki.getsourcelines = functools.lru_cache(maxsize=None)(ki.getsourcelines)
+    def per_code(get):
+        # keyed on the function and its code object too (a reload that swaps __code__)
+        cached = functools.lru_cache(maxsize=None)(lambda func, code: get(func))
+        return lambda func: cached(func, getattr(func, "__code__", None))
+
+    ki.getsourcefile = per_code(ki.getsourcefile)
+    ki.getsourcelines = per_code(ki.getsourcelines)
     ki.textwrap = types.SimpleNamespace(
         fill=functools.lru_cache(maxsize=None)(textwrap.fill),
         dedent=functools.lru_cache(maxsize=None)(textwrap.dedent))

@@ -9,9 +9,10 @@ gives the same files: the history keeps one row per frame).
 
 :class:`FrameWriter` writes the frames in the order they come, either in the run's own
 process or, where the process has a second core, in a writer process beside it (the files
-are the same, byte for byte): the zlib compression of the particles, the marching cubes of
-the surface and the file writes, 6-17 % of a paper run's time, then run on the core the
-stress solve leaves idle. One frame at a time is on its way: the run waits for the writer
+are the same, byte for byte): the marching cubes of the surface, the compression of the
+cell fields and the file writes then run beside the solve, on whatever the run leaves of
+the second core (the particles are not compressed: that was most of the writer's time,
+output.write_particles). One frame at a time is on its way: the run waits for the writer
 only if it is still on the frame before when the next one is ready, and at the run's end.
 
 Nothing is lost on a crash: a run that fails or is interrupted waits for the frame on its

@@ -258,10 +258,10 @@ def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_n
     sides that are box walls (particles are mirrored there: a wall is not a surface);
     ``box``: the box size (m); ``ksum`` and ``kx`` are scratch. ``deterministic`` sums in
     particle order (bit-reproducible; with ``spare``, from workers.scatter_spare, in
-    workers.SCATTER_CHUNKS chunks on the pool's threads), else with atomics (GPU).
+    one chunk more than the spare holds, on the pool's threads), else with atomics (GPU).
     ``solid``: the window's solid cells (MacGrid.solid_cell), across whose faces particles
     are mirrored too."""
-    chunks = wk.scatter_chunks(deterministic, spare)
+    chunks = wk.scatter_chunks(deterministic, spare, ksum.shape)
     for a in (ksum, kx) + ((spare,) if chunks > 1 else ()):
         red.zero(a)
     _average(x, ksum, kx, kx if spare is None else spare, origin, h, rule.radius, walls,

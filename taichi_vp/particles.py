@@ -335,10 +335,10 @@ def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, determi
     """The weighted average of particle velocities on the window's faces into ``vel``;
     ``known`` = 1 where some particle reached the face (wall-normal faces are 0 and unknown).
     ``deterministic`` sums in particle order (bit-reproducible; with ``spare``, from
-    workers.scatter_spare, in workers.SCATTER_CHUNKS chunks on the pool's threads); else
-    atomics (GPU). With ``C`` (APIC's affine matrices) a particle brings
+    workers.scatter_spare, by chunks on the pool's threads, one more than the spare holds);
+    else atomics (GPU). With ``C`` (APIC's affine matrices) a particle brings
     v_p^c + C_p[c, :] . (x_i - x_p)."""
-    chunks = wk.scatter_chunks(deterministic, spare)
+    chunks = wk.scatter_chunks(deterministic, spare, acc.shape)
     for a in (acc, wsum) + ((spare,) if chunks > 1 else ()):
         red.zero(a)
     _p2g(x, v, v if C is None else C, acc, wsum, acc if spare is None else spare, origin,

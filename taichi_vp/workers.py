@@ -127,8 +127,8 @@ def sum_blocks(part2: ti.template(), n):
 # its particles in order: chunk 0 into the output, chunk c > 0 into its own spare array
 # (spare[c - 1]), with plain loads and stores, since nothing else writes there. The spares
 # are then added to the output in chunk order (add_spare). The number of chunks is fixed,
-# not the pool's threads, so a run gives the same bits on any CPU (on one thread the
-# chunks run one after the other).
+# not the pool's threads, so a run gives the same bits whatever the number of threads (on
+# one thread the chunks run one after the other).
 SCATTER_CHUNKS = 2
 SPARE_WIDTH = 6      # what a chunk sums per storage index: up to two 3-vectors
 
@@ -141,12 +141,17 @@ def scatter_spare(real, storage, chunks: int = SCATTER_CHUNKS):
     return ti.Vector.ndarray(SPARE_WIDTH, real, (int(chunks) - 1,) + tuple(storage))
 
 
-def scatter_chunks(deterministic: bool, spare) -> int:
-    """The chunks of a scatter: 0 (not deterministic: atomics), 1 (no spare: one task,
-    every particle in order) or the spare's chunks and one."""
+def scatter_chunks(deterministic: bool, spare, shape) -> int:
+    """The chunks of a scatter onto arrays of ``shape``: 0 (not deterministic: atomics), 1
+    (no spare: one task, every particle in order) or the spare's chunks and one."""
     if not deterministic:
         return 0
-    return 1 if spare is None else spare.shape[0] + 1
+    if spare is None:
+        return 1
+    if tuple(spare.shape[1:]) != tuple(shape):
+        raise ValueError(f"the scatter's spare is for arrays of shape {tuple(spare.shape[1:])}"
+                         f", not {tuple(shape)}")
+    return spare.shape[0] + 1
 
 
 @ti.func

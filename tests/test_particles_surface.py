@@ -110,6 +110,8 @@ def test_particle_scatters_by_chunks_sum_in_a_fixed_order():
         assert np.array_equal(again[0], vel) and np.array_equal(again[1], phi)
     with pytest.raises(ValueError, match="2 chunks or more"):
         wk.scatter_spare(ti.f64, grid.storage, 1)
+    with pytest.raises(ValueError, match="spare is for arrays of shape"):
+        both(wk.scatter_spare(ti.f64, tuple(s + 1 for s in grid.storage), 2))
 
 
 def test_advection_is_second_order_in_a_rotation():
