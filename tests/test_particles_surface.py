@@ -114,6 +114,36 @@ def test_particle_scatters_by_chunks_sum_in_a_fixed_order():
         both(wk.scatter_spare(ti.f64, tuple(s + 1 for s in grid.storage), 2))
 
 
+_RUN_BITS = """
+import hashlib, sys
+import taichi_vp as vp
+from taichi_vp.scenes import slump_test as st
+vp.init("cpu", "f64", cpu_threads=int(sys.argv[1]))
+sim = vp.Simulation(st.build("bingham", 12, 0.04, 0.02))
+sim.run_to(0.04)
+print(hashlib.sha256(sim.positions().tobytes() + sim.velocities().tobytes()).hexdigest())
+"""
+
+
+def test_a_run_gives_the_same_bits_on_one_thread_and_on_two():
+    """The slump at 12 cells to 0.04 s on a pool of one thread and of two: the same particle
+    positions and velocities, bit for bit (the scatters' chunks run one after the other on
+    one thread; the CG's two workers too, set by TAICHI_VP_CG_WORKERS, since by default one
+    thread means one worker, a loop that rounds differently)."""
+    import os
+    import subprocess
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "PYTHONPATH": root, "TAICHI_VP_CG_WORKERS": "2"}
+    digests = []
+    for threads in (1, 2):
+        done = subprocess.run([sys.executable, "-c", _RUN_BITS, str(threads)],
+                              capture_output=True, text=True, env=env, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+        digests.append(done.stdout.strip().splitlines()[-1])
+    assert digests[0] == digests[1]
+
+
 def test_advection_is_second_order_in_a_rotation():
     """A solid rotation (linear field, so interpolation is exact): midpoint RK2 in 5 sub-steps
     keeps the radius to O(dt^3) per step: one quarter turn in 10 steps changes it < 1e-3."""
