@@ -120,6 +120,7 @@ def _sources_read_once() -> None:
     if not all(callable(getattr(ki, name, None)) for name in ("getsourcefile",
                                                               "getsourcelines")):
         return
+
     def per_code(get):
         # keyed on the function and its code object too (a reload that swaps __code__)
         cached = functools.lru_cache(maxsize=None)(lambda func, code: get(func))

@@ -257,8 +257,8 @@ def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_n
     of that and the nearest-particle rule with radius r_nearest. ``mirror``: 1 on the window
     sides that are box walls (particles are mirrored there: a wall is not a surface);
     ``box``: the box size (m); ``ksum`` and ``kx`` are scratch. ``deterministic`` sums in
-    particle order (bit-reproducible; with ``spare``, from workers.scatter_spare, in
-    one chunk more than the spare holds, on the pool's threads), else with atomics (GPU).
+    particle order (bit-reproducible; with ``spare``, from workers.scatter_spare, by
+    chunks on the pool's threads, one more than the spare holds), else with atomics (GPU).
     ``solid``: the window's solid cells (MacGrid.solid_cell), across whose faces particles
     are mirrored too."""
     chunks = wk.scatter_chunks(deterministic, spare, ksum.shape)
