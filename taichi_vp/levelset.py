@@ -58,7 +58,6 @@ from .solids import mirrored
 from .grid import FACE_SOLID
 from .layout import PAD
 from . import operators as ops
-from . import reductions as red
 from . import workers as wk
 
 FRACTION_RULES = ("paper", "supersample")
@@ -261,13 +260,10 @@ def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_n
     chunks on the pool's threads, one more than the spare holds), else with atomics (GPU).
     ``solid``: the window's solid cells (MacGrid.solid_cell), across whose faces particles
     are mirrored too."""
-    chunks = wk.scatter_chunks(deterministic, spare, ksum.shape)
-    for a in (ksum, kx) + ((spare,) if chunks > 1 else ()):
-        red.zero(a)
+    chunks = wk.scatter_begin(deterministic, spare, (ksum, kx))
     _average(x, ksum, kx, kx if spare is None else spare, origin, h, rule.radius, walls,
              mirror, box, chunks, phi if solid is None else solid, solid is not None)
-    wk.add_spare(ksum, spare, chunks, 0, 0)
-    wk.add_spare(kx, spare, chunks, 1, 3)
+    wk.scatter_end(spare, chunks, (ksum, kx))
     if r_nearest is None:
         _average_phi(ksum, kx, phi, rule.rbar, cap, rule.table, rule.z0, rule.dz)
     else:

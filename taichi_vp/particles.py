@@ -39,7 +39,6 @@ import taichi as ti
 from .boundaries import PERIODIC
 from .layout import PAD, VELOCITY_OFFSET
 from . import operators as ops
-from . import reductions as red
 from . import workers as wk
 
 TRANSFERS = ("pic", "apic")
@@ -338,13 +337,10 @@ def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, determi
     workers.scatter_spare, by chunks on the pool's threads, one more than the spare holds);
     else atomics (GPU). With ``C`` (APIC's affine matrices) a particle brings
     v_p^c + C_p[c, :] . (x_i - x_p)."""
-    chunks = wk.scatter_chunks(deterministic, spare, acc.shape)
-    for a in (acc, wsum) + ((spare,) if chunks > 1 else ()):
-        red.zero(a)
+    chunks = wk.scatter_begin(deterministic, spare, (acc, wsum))
     _p2g(x, v, v if C is None else C, acc, wsum, acc if spare is None else spare, origin,
          inv_h, walls, chunks, C is not None)
-    wk.add_spare(acc, spare, chunks, 0, 3)
-    wk.add_spare(wsum, spare, chunks, 3, 3)
+    wk.scatter_end(spare, chunks, (acc, wsum))
     _normalise(acc, wsum, vel, known, walls)
 
 

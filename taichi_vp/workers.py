@@ -25,6 +25,7 @@ bug, not a slow machine: about a minute) sets ``ctl[ERROR]`` and ``ctl[STOP]`` a
 
 import taichi as ti
 
+from . import reductions as red
 from .reductions import CHUNK
 
 MAX_WORKERS = 8
@@ -126,7 +127,7 @@ def sum_blocks(part2: ti.template(), n):
 # of the pool (the first iteration of a block of BLOCK, as the workers above), which sums
 # its particles in order: chunk 0 into the output, chunk c > 0 into its own spare array
 # (spare[c - 1]), with plain loads and stores, since nothing else writes there. The spares
-# are then added to the output in chunk order (add_spare). The number of chunks is fixed,
+# are then added to the output in chunk order (scatter_end). The number of chunks is fixed,
 # not the pool's threads, so a run gives the same bits whatever the number of threads (on
 # one thread the chunks run one after the other).
 SCATTER_CHUNKS = 2
@@ -141,17 +142,32 @@ def scatter_spare(real, storage, chunks: int = SCATTER_CHUNKS):
     return ti.Vector.ndarray(SPARE_WIDTH, real, (int(chunks) - 1,) + tuple(storage))
 
 
-def scatter_chunks(deterministic: bool, spare, shape) -> int:
-    """The chunks of a scatter onto arrays of ``shape``: 0 (not deterministic: atomics), 1
-    (no spare: one task, every particle in order) or the spare's chunks and one."""
-    if not deterministic:
-        return 0
-    if spare is None:
-        return 1
-    if tuple(spare.shape[1:]) != tuple(shape):
-        raise ValueError(f"the scatter's spare is for arrays of shape {tuple(spare.shape[1:])}"
-                         f", not {tuple(shape)}")
-    return spare.shape[0] + 1
+def scatter_begin(deterministic: bool, spare, outs) -> int:
+    """Before a scatter into the arrays ``outs``: clear them (and the spare, if used) and
+    return its chunks: 0 (not deterministic: atomics), 1 (no spare: one task, every
+    particle in order) or the spare's chunks and one. The kernel sums into ``outs`` at the
+    spare components of :func:`scatter_end`: the outputs one after the other."""
+    chunks = 0 if not deterministic else 1 if spare is None else spare.shape[0] + 1
+    if chunks > 1:
+        shape = tuple(outs[0].shape)
+        if tuple(spare.shape[1:]) != shape:
+            raise ValueError(f"the scatter's spare is for arrays of shape "
+                             f"{tuple(spare.shape[1:])}, not {shape}")
+    for a in tuple(outs) + ((spare,) if chunks > 1 else ()):
+        red.zero(a)
+    return chunks
+
+
+def scatter_end(spare, chunks: int, outs) -> None:
+    """After a scatter: outs += the spare sums of chunks 1 .. chunks - 1, in chunk order;
+    each output takes as many spare components as it has (a scalar one), in turn."""
+    if chunks <= 1:
+        return
+    first = 0
+    for out in outs:
+        width = out.element_shape[0] if len(out.element_shape) else 0
+        _add_spare(out, spare, chunks, first, width)
+        first += max(width, 1)
 
 
 @ti.func
@@ -210,10 +226,3 @@ def _add_spare(out: ti.types.ndarray(), spare: ti.types.ndarray(), chunks: ti.i3
                     for q in ti.static(range(width)):
                         s[q] += spare[c, i, j, k][first + q]
             out[i, j, k] = s
-
-
-def add_spare(out, spare, chunks: int, first: int, width: int) -> None:
-    """out += the spare sums of chunks 1 .. chunks - 1, in chunk order: components
-    ``first .. first + width`` (width 0: out is a scalar array, component ``first``)."""
-    if chunks > 1:
-        _add_spare(out, spare, chunks, first, width)
