@@ -169,14 +169,21 @@ def solids_arrays(solids, t: float, h: float, symmetry=(), box=None):
 
 def write_cell_fields(path: str, origin, h: float, fields: dict, keep: np.ndarray) -> None:
     """Cells where ``keep`` is True as VTK hexahedra with cell data ``fields`` (each an array
-    over the window's cells, or (.., 3) for vectors)."""
+    over the window's cells, or (.., 3) for vectors). The nodes are numbered in
+    lexicographic order of their lattice indices (x first), each once."""
     import meshio
 
     idx = np.argwhere(keep)
     corners = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
                         (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
     nodes = (idx[:, None, :] + corners[None, :, :]).reshape(-1, 3)
-    uniq, inverse = np.unique(nodes, axis=0, return_inverse=True)
+    # the lattice nodes by one integer each, in the order np.unique(nodes, axis=0) gives,
+    # without its sort of rows (26 ms a frame of the 50^3 slump, against under 1 ms)
+    span = np.asarray(keep.shape, dtype=np.int64) + 1
+    ids = (nodes[:, 0] * span[1] + nodes[:, 1]) * span[2] + nodes[:, 2]
+    uniq_ids, inverse = np.unique(ids, return_inverse=True)
+    uniq = np.stack([uniq_ids // (span[1] * span[2]), (uniq_ids // span[2]) % span[1],
+                     uniq_ids % span[2]], axis=1)
     points = np.asarray(origin, dtype=float) + uniq * h
     hexes = inverse.reshape(-1, 8)
     data = {k: [np.asarray(v)[keep]] for k, v in fields.items()}

@@ -215,3 +215,33 @@ def test_run_without_surfaces_writes_everything_else(tmp_path):
     assert len(series) == 6
     assert summary["surface_frames"] == "skipped (asked)"
     assert summary["status"] == "finished"
+
+
+def test_cell_fields_file_holds_each_cell_as_its_hexahedron(tmp_path, rng):
+    """write_cell_fields: every kept cell is one hexahedron whose eight corners are its own
+    (origin + lattice index times h, VTK's corner order), each lattice node is one point
+    (shared by the cells around it, in lexicographic order of its indices), and each
+    field's value is the cell's. A node numbering that mixed up two nodes would move a
+    corner by at least h."""
+    import meshio
+
+    keep = rng.random((5, 4, 6)) < 0.5
+    keep[0, 0, 0] = True
+    origin, h = np.array([0.1, -0.2, 0.3]), 0.01
+    value = rng.random(keep.shape)
+    vec = rng.random(keep.shape + (3,))
+    path = str(tmp_path / "fields.vtu")
+    output.write_cell_fields(path, origin, h, {"a": value, "v": vec}, keep)
+    mesh = meshio.read(path)
+    hexes = mesh.cells_dict["hexahedron"]
+    cells = np.argwhere(keep)
+    corners = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
+                        (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
+    assert hexes.shape == (len(cells), 8)
+    expected = origin + (cells[:, None, :] + corners[None, :, :]) * h
+    assert np.allclose(mesh.points[hexes], expected, atol=1e-12)
+    lattice = np.rint((mesh.points - origin) / h).astype(int)
+    assert len(np.unique(lattice, axis=0)) == len(lattice)          # each node once
+    assert np.array_equal(lattice, np.unique(lattice, axis=0))      # in lexicographic order
+    assert np.array_equal(mesh.cell_data["a"][0], value[keep])
+    assert np.array_equal(mesh.cell_data["v"][0], vec[keep])
