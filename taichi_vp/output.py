@@ -178,7 +178,8 @@ def write_cell_fields(path: str, origin, h: float, fields: dict, keep: np.ndarra
                         (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
     nodes = (idx[:, None, :] + corners[None, :, :]).reshape(-1, 3)
     # the lattice nodes by one integer each, in the order np.unique(nodes, axis=0) gives,
-    # without its sort of rows (26 ms a frame of the 50^3 slump, against under 1 ms)
+    # without its sort of rows (the 50^3 slump's 41 frames of cell fields: 1.22 s with it,
+    # 0.43 s so, the files the same byte for byte)
     span = np.asarray(keep.shape, dtype=np.int64) + 1
     ids = (nodes[:, 0] * span[1] + nodes[:, 1]) * span[2] + nodes[:, 2]
     uniq_ids, inverse = np.unique(ids, return_inverse=True)
