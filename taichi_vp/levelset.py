@@ -257,7 +257,7 @@ def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_n
     sides that are box walls (particles are mirrored there: a wall is not a surface);
     ``box``: the box size (m); ``ksum`` and ``kx`` are scratch. ``deterministic`` sums in
     particle order (bit-reproducible; with ``spare``, from workers.scatter_spare, by
-    chunks on the pool's threads, one more than the spare holds), else with atomics (GPU).
+    chunks on the pool's threads, as many as the spare holds), else with atomics (GPU).
     ``solid``: the window's solid cells (MacGrid.solid_cell), across whose faces particles
     are mirrored too."""
     chunks = wk.scatter_begin(deterministic, spare, (ksum, kx))

@@ -334,7 +334,7 @@ def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, determi
     """The weighted average of particle velocities on the window's faces into ``vel``;
     ``known`` = 1 where some particle reached the face (wall-normal faces are 0 and unknown).
     ``deterministic`` sums in particle order (bit-reproducible; with ``spare``, from
-    workers.scatter_spare, by chunks on the pool's threads, one more than the spare holds);
+    workers.scatter_spare, by chunks on the pool's threads, as many as the spare holds);
     else atomics (GPU). With ``C`` (APIC's affine matrices) a particle brings
     v_p^c + C_p[c, :] . (x_i - x_p)."""
     chunks = wk.scatter_begin(deterministic, spare, (acc, wsum))

@@ -300,7 +300,7 @@ class _Window:
     u_mid: object         # the mean velocity the particles move through
     mirror: object        # 1 on the window sides that are box walls
     open_walls: object    # 1 on the sides whose wall faces take extrapolated air velocity
-    spare: object         # the particle scatters' second chunk (workers.scatter_spare; GPU: None)
+    spare: object         # the particle scatters' chunk sums (workers.scatter_spare; GPU: None)
 
     def origin(self, h):
         return ti.Vector([float(self.lo[d] * h) for d in range(3)])

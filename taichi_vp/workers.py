@@ -125,48 +125,49 @@ def sum_blocks(part2: ti.template(), n):
 # takes atomics, whose order, and so whose round-off, changes from run to run (the GPU
 # way). Here the particles are cut into SCATTER_CHUNKS chunks in particle order, each a task
 # of the pool (the first iteration of a block of BLOCK, as the workers above), which sums
-# its particles in order: chunk 0 into the output, chunk c > 0 into its own spare array
-# (spare[c - 1]), with plain loads and stores, since nothing else writes there. The spares
-# are then added to the output in chunk order (scatter_end). The number of chunks is fixed,
-# not the pool's threads, so a run gives the same bits whatever the number of threads (on
-# one thread the chunks run one after the other).
+# its particles in order into its own part of a spare array (spare[c]), with plain loads
+# and stores, since nothing else writes there. The outputs are then the spare's sums in
+# chunk order (scatter_end). The number of chunks is fixed, not the pool's threads, so a
+# run gives the same bits whatever the number of threads (on one thread the chunks run one
+# after the other).
 SCATTER_CHUNKS = 2
 SPARE_WIDTH = 6      # what a chunk sums per storage index: up to two 3-vectors
 
 
 def scatter_spare(real, storage, chunks: int = SCATTER_CHUNKS):
-    """The spare sums of chunks 1 .. chunks - 1 (chunks >= 2) of a scatter over arrays of
-    shape ``storage`` (zeroed by the scatter that uses them)."""
+    """The sums of each of ``chunks`` chunks (2 or more) of a scatter over arrays of shape
+    ``storage`` (zeroed by the scatter that uses them)."""
     if int(chunks) < 2:
         raise ValueError(f"a scatter's spare is for 2 chunks or more, got {chunks}")
-    return ti.Vector.ndarray(SPARE_WIDTH, real, (int(chunks) - 1,) + tuple(storage))
+    return ti.Vector.ndarray(SPARE_WIDTH, real, (int(chunks),) + tuple(storage))
 
 
 def scatter_begin(deterministic: bool, spare, outs) -> int:
-    """Before a scatter into the arrays ``outs``: clear them (and the spare, if used) and
-    return its chunks: 0 (not deterministic: atomics), 1 (no spare: one task, every
-    particle in order) or the spare's chunks and one. The kernel sums into ``outs`` at the
-    spare components of :func:`scatter_end`: the outputs one after the other."""
-    chunks = 0 if not deterministic else 1 if spare is None else spare.shape[0] + 1
+    """Before a scatter into the arrays ``outs``: clear what it sums into (the outputs, or
+    the spare if used) and return its chunks: 0 (not deterministic: atomics into the
+    outputs), 1 (no spare: one task, every particle in order into the outputs) or the
+    spare's. The kernel sums into the spare at the components of :func:`scatter_end`: the
+    outputs one after the other."""
+    chunks = 0 if not deterministic else 1 if spare is None else spare.shape[0]
     if chunks > 1:
         shape = tuple(outs[0].shape)
         if tuple(spare.shape[1:]) != shape:
             raise ValueError(f"the scatter's spare is for arrays of shape "
                              f"{tuple(spare.shape[1:])}, not {shape}")
-    for a in tuple(outs) + ((spare,) if chunks > 1 else ()):
+    for a in (spare,) if chunks > 1 else outs:
         red.zero(a)
     return chunks
 
 
 def scatter_end(spare, chunks: int, outs) -> None:
-    """After a scatter: outs += the spare sums of chunks 1 .. chunks - 1, in chunk order;
-    each output takes as many spare components as it has (a scalar one), in turn."""
+    """After a scatter by chunks: each output = the sum of the chunks' sums, in chunk order;
+    each takes as many spare components as it has (a scalar one), in turn."""
     if chunks <= 1:
         return
     first = 0
     for out in outs:
         width = out.element_shape[0] if len(out.element_shape) else 0
-        _add_spare(out, spare, chunks, first, width)
+        _sum_spare(out, spare, chunks, first, width)
         first += max(width, 1)
 
 
@@ -186,43 +187,39 @@ def scatter_chunk(w, chunks: ti.template(), n):
 def scatter_add(out: ti.template(), spare: ti.template(), chunk, J, k: ti.template(),
                 first: ti.template(), value, chunks: ti.template()):
     """Add value to out[J] (k < 0: a scalar array) or to its component k, for chunk
-    ``chunk`` of ``chunks``: 0 chunks (one parallel loop), an atomic add into out; else,
-    in a chunk's own task, a load and a store: chunk 0 into out, chunk c > 0 into
-    spare[c - 1, J][first + max(k, 0)] (with one chunk spare is never read)."""
+    ``chunk`` of ``chunks``: 0 chunks (one parallel loop), an atomic add into out; 1, a
+    load and a store into out (spare is never read); more, in the chunk's own task, a load
+    and a store into spare[chunk, J][first + max(k, 0)]."""
     if ti.static(chunks == 0):
         if ti.static(k < 0):
             out[J] += value
         else:
             out[J][k] += value
     elif ti.static(chunks == 1):
-        _add_plain(out, J, k, value)
-    else:
-        if chunk == 0:
-            _add_plain(out, J, k, value)
+        if ti.static(k < 0):
+            out[J] = out[J] + value
         else:
-            q = ti.static(first + max(k, 0))
-            s = chunk - 1
-            spare[s, J[0], J[1], J[2]][q] = spare[s, J[0], J[1], J[2]][q] + value
-
-
-@ti.func
-def _add_plain(out: ti.template(), J, k: ti.template(), value):
-    if ti.static(k < 0):
-        out[J] = out[J] + value
+            out[J][k] = out[J][k] + value
     else:
-        out[J][k] = out[J][k] + value
+        q = ti.static(first + max(k, 0))
+        spare[chunk, J[0], J[1], J[2]][q] = spare[chunk, J[0], J[1], J[2]][q] + value
 
 
 @ti.kernel
-def _add_spare(out: ti.types.ndarray(), spare: ti.types.ndarray(), chunks: ti.i32,
+def _sum_spare(out: ti.types.ndarray(), spare: ti.types.ndarray(), chunks: ti.i32,
                first: ti.template(), width: ti.template()):
+    """out = spare[0] + spare[1] + ... at out's components (from ``first``, ``width`` of
+    them; 0: a scalar), in chunk order (what the outputs held before is not read)."""
     for i, j in ti.ndrange(out.shape[0], out.shape[1]):      # by rows (reductions.zero)
         for k in range(out.shape[2]):
-            s = out[i, j, k]
-            for c in range(chunks - 1):
-                if ti.static(width == 0):
+            if ti.static(width == 0):
+                s = spare[0, i, j, k][first]
+                for c in range(1, chunks):
                     s += spare[c, i, j, k][first]
-                else:
+                out[i, j, k] = s
+            else:
+                v = ti.Vector([spare[0, i, j, k][first + q] for q in ti.static(range(width))])
+                for c in range(1, chunks):
                     for q in ti.static(range(width)):
-                        s[q] += spare[c, i, j, k][first + q]
-            out[i, j, k] = s
+                        v[q] += spare[c, i, j, k][first + q]
+                out[i, j, k] = v
