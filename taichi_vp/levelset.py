@@ -490,9 +490,16 @@ def fractions_supersample(phi, wc, h, s, walls, offset=0.0):
 # velocity extrapolation
 # ---------------------------------------------------------------------------------------
 @ti.func
-def _face_phi(phi: ti.template(), L, c: ti.template(), n, walls):
-    return 0.5 * (_cell(phi, L - ti.Vector.unit(3, c, ti.i32), n, walls) +
-                  _cell(phi, L, n, walls))
+def _unit(c):
+    """The unit vector along axis ``c`` (a runtime index)."""
+    e = ti.Vector([0, 0, 0])
+    e[c] = 1
+    return e
+
+
+@ti.func
+def _face_phi(phi: ti.template(), L, c, n, walls):
+    return 0.5 * (_cell(phi, L - _unit(c), n, walls) + _cell(phi, L, n, walls))
 
 
 @ti.kernel
@@ -504,22 +511,22 @@ def _extrapolate_layer(vel: ti.types.ndarray(), tag: ti.types.ndarray(),
     layer + 1, except solid faces (the grid's face kinds: a solid's faces take its velocity
     afterwards, MacGrid.impose_solid_velocity); a box wall's normal faces are extrapolated
     too on the sides with ``open_walls`` 1, where the cell inside holds no fluid (``wc`` =
-    0). Returns how many faces were set."""
+    0). Returns how many faces were set. (The face's axis ``c`` is a loop, not unrolled:
+    one copy of the body, a third of the code to build at the start.)"""
     n = ops._sizes(phi)
     count = 0
     for I in ti.grouped(ti.ndrange(n[0] + 1, n[1] + 1, n[2] + 1)):
-        for c in ti.static(range(3)):
+        for c in range(3):
             valid = True
             for d in ti.static(range(3)):
-                if ti.static(d != c):
-                    if I[d] > n[d] - 1:
-                        valid = False
+                if d != c and I[d] > n[d] - 1:
+                    valid = False
             wall = False
             if valid:
                 wall = kind[I + PAD][c] == FACE_SOLID
             if wall and (I[c] == 0 or I[c] == n[c]):
                 side = ti.select(I[c] == 0, 2 * c, 2 * c + 1)
-                inner = I - ti.select(I[c] == 0, 0, 1) * ti.Vector.unit(3, c, ti.i32)
+                inner = I - ti.select(I[c] == 0, 0, 1) * _unit(c)
                 if open_walls[side] == 1 and wc[inner + PAD] == 0.0:
                     wall = False
             dup = walls[2 * c] == PERIODIC and I[c] == n[c]
