@@ -273,24 +273,31 @@ def _wrap(L, n, walls):
 def _scatter(x: ti.template(), v: ti.template(), C: ti.template(), acc: ti.template(),
              wsum: ti.template(), origin, inv_h, walls, p, affine: ti.template(),
              spare: ti.template(), chunk, chunks: ti.template()):
+    """Particle p's velocity onto the 8 faces around it of each axis. (The axis and the
+    corner are loops, not unrolled: one copy of the body, about a twentieth of the code to
+    build at the start; the faces in the same order, so the same sums.)"""
     n = ops._sizes(acc)
     h = 1.0 / inv_h
-    for c in ti.static(range(3)):
-        g = (x[p] - origin) * inv_h - ti.Vector(VELOCITY_OFFSET[c])
+    for c in range(3):
+        offset = ti.Vector([0.5, 0.5, 0.5])                  # VELOCITY_OFFSET[c]
+        offset[c] = 0.0
+        g = (x[p] - origin) * inv_h - offset
         base = ti.floor(g, ti.i32)
         f = g - base
         cp = ti.Vector([0.0, 0.0, 0.0])
         if ti.static(affine):
-            cp = ti.Vector([C[p][c, 0], C[p][c, 1], C[p][c, 2]])
-        for a, b, e in ti.static(ti.ndrange(2, 2, 2)):
-            wgt = (f[0] if a else 1.0 - f[0]) * (f[1] if b else 1.0 - f[1]) * \
-                  (f[2] if e else 1.0 - f[2])
+            for d in ti.static(range(3)):
+                cp[d] = C[p][c, d]
+        for corner in range(8):
+            o = ti.Vector([corner >> 2, (corner >> 1) & 1, corner & 1])
+            wgt = ti.select(o[0] == 1, f[0], 1.0 - f[0]) * \
+                ti.select(o[1] == 1, f[1], 1.0 - f[1]) * ti.select(o[2] == 1, f[2], 1.0 - f[2])
             val = v[p][c]
             if ti.static(affine):
-                # x_i - x_p from the unwrapped node index base + (a, b, e) + VELOCITY_OFFSET:
-                # (base + (a, b, e) + offset) h - (x_p - origin) = ((a, b, e) - f) h
-                val += cp.dot((ti.Vector([a, b, e]) - f) * h)
-            L = _wrap(base + ti.Vector([a, b, e]), n, walls)
+                # x_i - x_p from the unwrapped node index base + o + VELOCITY_OFFSET:
+                # (base + o + offset) h - (x_p - origin) = (o - f) h
+                val += cp.dot((o - f) * h)
+            L = _wrap(base + o, n, walls)
             inside = True
             for d in ti.static(range(3)):
                 if L[d] < -PAD or L[d] > n[d] + PAD:

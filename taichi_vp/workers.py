@@ -186,22 +186,24 @@ def scatter_chunk(w, chunks: ti.template(), n):
 @ti.func
 def scatter_add(out: ti.template(), spare: ti.template(), chunk, J, k: ti.template(),
                 first: ti.template(), value, chunks: ti.template()):
-    """Add value to out[J] (k < 0: a scalar array) or to its component k, for chunk
-    ``chunk`` of ``chunks``: 0 chunks (one parallel loop), an atomic add into out; 1, a
-    load and a store into out (spare is never read); more, in the chunk's own task, a load
-    and a store into spare[chunk, J][first + max(k, 0)]."""
+    """Add value to out[J] (k = -1, a constant: a scalar array) or to its component k (a
+    constant, or an index known at run time: one copy of a caller's body for all its
+    components), for chunk ``chunk`` of ``chunks``: 0 chunks (one parallel loop), an atomic
+    add into out; 1, a load and a store into out (spare is never read); more, in the
+    chunk's own task, a load and a store into spare[chunk, J][first + max(k, 0)]."""
+    scalar = ti.static(isinstance(k, int) and k < 0)
     if ti.static(chunks == 0):
-        if ti.static(k < 0):
+        if ti.static(scalar):
             out[J] += value
         else:
             out[J][k] += value
     elif ti.static(chunks == 1):
-        if ti.static(k < 0):
+        if ti.static(scalar):
             out[J] = out[J] + value
         else:
             out[J][k] = out[J][k] + value
     else:
-        q = ti.static(first + max(k, 0))
+        q = first + (0 if ti.static(scalar) else k)
         spare[chunk, J[0], J[1], J[2]][q] = spare[chunk, J[0], J[1], J[2]][q] + value
 
 
