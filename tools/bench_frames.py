@@ -66,8 +66,11 @@ def main(argv=None):
         if args.baseline:
             _git("worktree", "remove", "--force", base)
     first = next(iter(runs.values()))[0]
-    differ = [f"{name}: {k}" for name, rs in runs.items() for s in rs for k in SAME
-              if s[k] != first[k]]
+    # each quantity that is not the same in every run, once, with each variant's values
+    differ = [f"{k}: " + ", ".join(
+        f"{name} {'/'.join(dict.fromkeys(f'{s[k]:.10g}' for s in rs))}"
+        for name, rs in runs.items())
+        for k in SAME if any(s[k] != first[k] for rs in runs.values() for s in rs)]
     med = {k: statistics.median(s["process_wall_s"] for s in rs) for k, rs in runs.items()}
     ref = med["inline (--inline-frames)"]
     lines = [f"# The main job with its frames written beside the run (commit {commit})", "",
