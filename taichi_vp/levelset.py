@@ -288,6 +288,16 @@ def _eikonal(a, b, c, h):
     return x
 
 
+@ti.func
+def _neighbour(I, t):
+    """(axis d, index) of cell I's face neighbour t in 0..5: -x, +x, -y, +y, -z, +z. (The
+    six neighbours as a loop, not unrolled: one copy of a stencil's body to build.)"""
+    d = t // 2
+    L = I
+    L[d] += 2 * (t % 2) - 1
+    return d, L
+
+
 @ti.kernel
 def _close_and_classify(phi: ti.types.ndarray(), tmp: ti.types.ndarray(),
                         flag: ti.types.ndarray(), cap: float, h: float, walls: ops.walls_t,
@@ -298,13 +308,11 @@ def _close_and_classify(phi: ti.types.ndarray(), tmp: ti.types.ndarray(),
         v = phi[I + PAD]
         if v > 0.0:
             enclosed = True
-            for d in ti.static(range(3)):
-                for s in ti.static((-1, 1)):
-                    L = I + s * ti.Vector.unit(3, d, ti.i32)
-                    out = L[d] < 0 or L[d] > n[d] - 1
-                    if (walls[2 * d] == PERIODIC or not out) and \
-                            _cell(phi, L, n, walls) > 0.0:
-                        enclosed = False
+            for t in range(6):
+                d, L = _neighbour(I, t)
+                out = L[d] < 0 or L[d] > n[d] - 1
+                if (walls[2 * d] == PERIODIC or not out) and _cell(phi, L, n, walls) > 0.0:
+                    enclosed = False
             if enclosed:
                 v = -0.5 * h
         tmp[I + PAD] = v
@@ -315,17 +323,16 @@ def _close_and_classify(phi: ti.types.ndarray(), tmp: ti.types.ndarray(),
         # a liquid cell next to the air: its depth from the air neighbours' depths -phi, per
         # axis the least (the neighbour nearest the surface), by the sweep's Godunov update
         u = ti.Vector([cap, cap, cap])
-        for d in ti.static(range(3)):
-            for s in ti.static((-1, 1)):
-                L = I + s * ti.Vector.unit(3, d, ti.i32)
-                out = L[d] < 0 or L[d] > n[d] - 1
-                if walls[2 * d] == PERIODIC or not out:
-                    w = _cell(tmp, L, n, walls)
-                    if (w <= 0.0) != liquid:
-                        touches = True
-                        if ti.static(from_air):
-                            if liquid and w <= h:
-                                u[d] = ti.min(u[d], -w)
+        for t in range(6):
+            d, L = _neighbour(I, t)
+            out = L[d] < 0 or L[d] > n[d] - 1
+            if walls[2 * d] == PERIODIC or not out:
+                w = _cell(tmp, L, n, walls)
+                if (w <= 0.0) != liquid:
+                    touches = True
+                    if ti.static(from_air):
+                        if liquid and w <= h:
+                            u[d] = ti.min(u[d], -w)
         f = AIR_FREE
         if liquid:
             f = LIQUID_FREE

@@ -521,8 +521,8 @@ def mark_near_weights(wc: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.typ
         mark[I] = 0
     for I in ti.grouped(ti.ndrange((1, wc.shape[0] - 1), (1, wc.shape[1] - 1), (1, wc.shape[2] - 1))):
         if wc[I] > 0.0 or ws[I].max() > 0.0 or wf[I].max() > 0.0:
-            for a, b, c in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
-                J = I + ti.Vector([a, b, c])
+            for t in range(27):                 # the 27-neighbourhood, a loop (not unrolled)
+                J = I + ti.Vector([t // 9, (t // 3) % 3, t % 3]) - 1
                 if 1 <= J[0] < wc.shape[0] - 1 and 1 <= J[1] < wc.shape[1] - 1 and \
                         1 <= J[2] < wc.shape[2] - 1:
                     mark[J] = 1
