@@ -267,10 +267,10 @@ class StressSolver:
         sdt = dt / self.density
         quadratic = self.rheology.kind == NEWTONIAN
 
-        scale = self._prepare(sdt)
+        self._list_indices()
+        scale = self._prepare(sdt, listed=True)
         # stresses left where the fluid was are not unknowns now (the fluid moved)
         _mask_stress(self.sigma, g.w_stress)
-        self._list_indices()
         self.precond.prepare(self, sdt)
         # |B u*| at round-off of |u*|/h: u* is a rigid motion to round-off
         floor = 64.0 * float(np.finfo(g.np_real).eps) * inv_h * \
@@ -282,16 +282,17 @@ class StressSolver:
             # A rigid motion keeps the volume, so a divergence target is dropped here (what
             # the fractions of a moving body show is their discretisation, not a change)
             self.sigma.fill(0)
-            self._evaluate(sdt, inv_h)
+            self._evaluate(sdt, inv_h, list_current=True)
             return self._finish(SolveInfo(True, 0, 0, 0.0, 0.0, 0, 0.0,
                                           "u* is rigid: zero stress"), t0)
         if divergence != 0.0:
-            scale = self._set_divergence(divergence)
+            scale = self._set_divergence(divergence, listed=True)
         self.trace = []
         if not warm_start:
             self.sigma.fill(0)
         newton = cg_total = backtracks = 0
-        cold = (not warm_start) or red.max_abs(self.sigma, g.rows) == 0.0
+        # (sigma is 0 off the list, masked above: |sigma|^2 there is all of it)
+        cold = (not warm_start) or self._dot_listed_or_all(self.sigma, self.sigma) == 0.0
         if self.rheology.yield_stress > 0 and cold:
             # Cold start of a yield-stress fluid: the Newtonian solution of viscosity mubar is
             # the predictor (one Newton step; it removes the singular rigid-zone start).
@@ -320,7 +321,7 @@ class StressSolver:
         if fmin is None:
             fmin = YIELD_FORCING_MIN if (self.rheology.yield_stress > 0 and
                                          tol >= YIELD_FORCING_TOL) else 0.0
-        gnorm = self._evaluate(sdt, inv_h)
+        gnorm = self._evaluate(sdt, inv_h, list_current=True)
         newton = cg_total = backtracks = 0
         g_prev = None
         eta = 1.0
@@ -376,10 +377,12 @@ class StressSolver:
             converged = gnorm <= tol * scale
         return converged, newton, cg_total, backtracks, gnorm, message
 
-    def _prepare(self, sdt: float, divergence: float = 0.0) -> float:
+    def _prepare(self, sdt: float, divergence: float = 0.0, listed: bool = False) -> float:
         """Ghosts of u*, diag(dt B M^-1 B^T) and B u* - W e (u* on unknown faces, 0 on
         walls; e the divergence target, see :meth:`solve`), which every later piece of this
-        solve reads. Returns |B u* - W e|."""
+        solve reads. Returns |B u* - W e|: with ``listed`` (the list current, see
+        :meth:`_list_indices`) summed over the listed indices, else over the grid (the
+        same terms: B u* - W e is 0 where no weight reaches)."""
         g = self.grid
         inv_h = 1.0 / g.h
         self._model = (self.rheology.kind, self._params)
@@ -392,15 +395,25 @@ class StressSolver:
         ops.strain_plus_potential(self.tv, self.sigma, self.sigma, self.coef, g.w_stress,
                                   self.diag_b, self.bus, inv_h, 0.0, ops.MODE_STRAIN)
         if divergence != 0.0:
-            return self._set_divergence(divergence)
-        return math.sqrt(red.dot(self.bus, self.bus, g.rows))
+            return self._set_divergence(divergence, listed)
+        return math.sqrt(self._dot_listed_or_all(self.bus, self.bus, listed))
 
-    def _set_divergence(self, divergence: float) -> float:
-        """B u* -> B u* - W e (after _prepare); returns the new norm."""
+    def _set_divergence(self, divergence: float, listed: bool = False) -> float:
+        """B u* -> B u* - W e (after _prepare); returns the new norm (``listed``: as in
+        :meth:`_prepare`)."""
         g = self.grid
         self._shift = float(divergence) / 3.0     # W e per normal component, over W
         _add_normal(self.bus, g.w_stress, -self._shift)
-        return math.sqrt(red.dot(self.bus, self.bus, g.rows))
+        return math.sqrt(self._dot_listed_or_all(self.bus, self.bus, listed))
+
+    def _dot_listed_or_all(self, a, b, listed: bool = True) -> float:
+        """a . b of two stress arrays that are 0 off the list: over the listed indices
+        where the list is current and the grid has no periodic axis (see _evaluate), else
+        over the whole grid. (One kernel fewer to build for a run: the listed dot serves
+        the CG loop's checks too.)"""
+        if listed and not self._periodic:
+            return self._dot_listed(a, b)
+        return red.dot(a, b, self.grid.rows)
 
     def _list_indices(self) -> None:
         """List where the CG loop works and clear its vectors: off the list they stay 0,
@@ -426,7 +439,7 @@ class StressSolver:
             return "kept the last iterate", gnorm
         t = min(1.0, max(0.0, a / b)) if b > 0 else 0.0
         _scale(self.sigma, t)
-        gnorm = self._evaluate(sdt, inv_h)                   # u, coefficients, grad at t sigma
+        gnorm = self._evaluate(sdt, inv_h, list_current=True)  # u, coefficients, grad at t sigma
         return (f"its velocity had more kinetic energy than u*, so its stress was scaled by "
                 f"{t:.3g} (the step adds no energy)"), gnorm
 
@@ -458,9 +471,11 @@ class StressSolver:
         ops.fold_face_ghosts(out, g.walls_vec)
 
     def _evaluate(self, sdt: float, inv_h: float, kappa: "float | None" = None,
-                  listed: bool = False) -> float:
+                  listed: bool = False, list_current: bool = False) -> float:
         """u(sigma), the cell coefficients (rigid curvature kappa, default the options')
-        and grad Phi at the current sigma; returns |grad|.
+        and grad Phi at the current sigma; returns |grad|. ``list_current``: the list is
+        this grid's (in a solve, after _list_indices), so a whole evaluation sums |grad|^2
+        over it (grad is 0 off the list: no weight reaches there).
 
         listed: only at the listed indices, in one kernel (serial on a CPU below
         PCG.parallel_min). The same values: after a whole evaluation of this solve, sigma
@@ -485,7 +500,7 @@ class StressSolver:
                                   self.diag_b, self.grad, inv_h, 0.0, ops.MODE_GRAD)
         if self._shift != 0.0:
             _add_normal(self.grad, g.w_stress, self._shift)
-        return math.sqrt(red.dot(self.grad, self.grad, g.rows))
+        return math.sqrt(self._dot_listed_or_all(self.grad, self.grad, list_current))
 
     def serial_kernels(self) -> bool:
         """Whether the listed kernels run on one thread (a CPU below PCG.parallel_min)."""
