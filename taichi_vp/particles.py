@@ -355,12 +355,23 @@ def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, determi
 def bounds(x: ti.types.ndarray()) -> ti.types.vector(6, ti.f64):
     """(min x, min y, min z, max x, max y, max z) of the particle positions (m). (f64 named:
     a bare ``float`` in a vector type is fixed at import, before ``init``, as f32.)"""
-    b = ti.Vector([1e30, 1e30, 1e30, -1e30, -1e30, -1e30])
+    # six scalars, not a vector's elements: Taichi gives each thread its own partial
+    # result for a scalar it reduces, where a vector element's reduction is an atomic on
+    # one shared copy at every particle (1.1-1.4 -> 0.3-0.4 ms for the slump's 37,126)
+    lo0 = 1e30
+    lo1 = 1e30
+    lo2 = 1e30
+    hi0 = -1e30
+    hi1 = -1e30
+    hi2 = -1e30
     for p in range(x.shape[0]):
-        for d in ti.static(range(3)):
-            ti.atomic_min(b[d], x[p][d])
-            ti.atomic_max(b[d + 3], x[p][d])
-    return b
+        ti.atomic_min(lo0, x[p][0])
+        ti.atomic_min(lo1, x[p][1])
+        ti.atomic_min(lo2, x[p][2])
+        ti.atomic_max(hi0, x[p][0])
+        ti.atomic_max(hi1, x[p][1])
+        ti.atomic_max(hi2, x[p][2])
+    return ti.Vector([lo0, lo1, lo2, hi0, hi1, hi2])
 
 
 @ti.kernel
