@@ -31,6 +31,7 @@ import taichi as ti
 
 from .layout import EDGE_CELLS, PAD
 from . import operators as ops
+from . import reductions as red
 
 
 class Jacobi:
@@ -43,12 +44,15 @@ class Jacobi:
         self.diagonal = ti.Vector.ndarray(6, grid.real, grid.storage)   # 1 / diagonal, 0 off
 
     def prepare(self, solver, sdt: float) -> None:
-        pass
+        """Once per solve, after the list: the diagonal = 0 (off the list it stays 0; an
+        earlier solve's list may have reached further)."""
+        red.zero(self.diagonal)
 
     def setup(self, solver) -> None:
+        """The diagonal at the listed indices (every one with a stress weight)."""
         g = solver.grid
-        jacobi_inverse(solver.sigma, solver.coef, g.w_stress, solver.diag_b, self.diagonal,
-                       solver.options.proximal)
+        jacobi_inverse(solver.act, solver.n_act, solver.sigma, solver.coef, g.w_stress,
+                       solver.diag_b, self.diagonal, solver.options.proximal)
 
     def apply(self, r, z) -> None:
         """z = P^-1 r (over the whole grid; the diagonal is 0 off the list). The CG kernel
@@ -57,10 +61,14 @@ class Jacobi:
 
 
 @ti.kernel
-def jacobi_inverse(sig: ti.types.ndarray(), coef: ti.types.ndarray(), ws: ti.types.ndarray(),
-                   diag_b: ti.types.ndarray(), pinv: ti.types.ndarray(), eps: float):
-    """pinv = 1 / diag(Hess Phi + eps diag_b) where W_s > 0, else 0."""
-    for I in ti.grouped(ti.ndrange((1, ws.shape[0] - 1), (1, ws.shape[1] - 1), (1, ws.shape[2] - 1))):
+def jacobi_inverse(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray(),
+                   coef: ti.types.ndarray(), ws: ti.types.ndarray(), diag_b: ti.types.ndarray(),
+                   pinv: ti.types.ndarray(), eps: float):
+    """pinv = 1 / diag(Hess Phi + eps diag_b) where W_s > 0, else 0, at the listed indices
+    act[0 .. n) (every index with a stress weight is listed; pinv off the list is not
+    written)."""
+    for q in range(n):
+        I = act[q]
         r = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         qs = ops.q_normal(sig[I][0], sig[I][1], sig[I][2])
         for s in ti.static(range(6)):
@@ -140,6 +148,7 @@ class Multigrid:
 
     def prepare(self, solver, sdt: float) -> None:
         """A_p on every level from the weights and dt/rho (once per solve)."""
+        self.jacobi.prepare(solver, sdt)
         g = self.grid
         _pressure_rows(g.w_stress, g.w_face, self.a0, sdt / (3.0 * g.h * g.h))
         _galerkin(self.a0, self.ac, self.table, self.levels)

@@ -100,7 +100,8 @@ class Saddle:
 
     # -- the preconditioners' interface -------------------------------------------------
     def prepare(self, solver, sdt: float) -> None:
-        """Once per solve: dt/rho."""
+        """Once per solve: dt/rho, the Jacobi diagonal cleared."""
+        self.jacobi.prepare(solver, sdt)
         self.sdt = float(sdt)
 
     def setup(self, solver) -> None:
