@@ -315,7 +315,7 @@ class StressSolver:
     def _newton_loop(self, sdt, inv_h, scale, quadratic, tol=None):
         """Newton iterations on the current potential until |grad| <= tol * scale.
         Returns (converged, newton, cg, backtracks, |grad|, message)."""
-        opt, g = self.options, self.grid
+        opt = self.options
         tol = opt.tol if tol is None else tol
         fmin = opt.forcing_min
         if fmin is None:
