@@ -292,7 +292,7 @@ class StressSolver:
             self.sigma.fill(0)
         newton = cg_total = backtracks = 0
         # (sigma is 0 off the list, masked above: |sigma|^2 there is all of it)
-        cold = (not warm_start) or self._dot_listed_or_all(self.sigma, self.sigma) == 0.0
+        cold = (not warm_start) or self._dot_listed_or_all(self.sigma, self.sigma, True) == 0.0
         if self.rheology.yield_stress > 0 and cold:
             # Cold start of a yield-stress fluid: the Newtonian solution of viscosity mubar is
             # the predictor (one Newton step; it removes the singular rigid-zone start).
@@ -406,7 +406,7 @@ class StressSolver:
         _add_normal(self.bus, g.w_stress, -self._shift)
         return math.sqrt(self._dot_listed_or_all(self.bus, self.bus, listed))
 
-    def _dot_listed_or_all(self, a, b, listed: bool = True) -> float:
+    def _dot_listed_or_all(self, a, b, listed: bool) -> float:
         """a . b of two stress arrays that are 0 off the list: over the listed indices
         where the list is current and the grid has no periodic axis (see _evaluate), else
         over the whole grid. (One kernel fewer to build for a run: the listed dot serves

@@ -154,6 +154,32 @@ def test_bad_inputs_are_clear_errors(collapse):
         vp.Walls.make("free_slip", bottom="no_slip")
 
 
+def test_what_a_solve_sums_on_the_list_is_zero_off_it(collapse):
+    """A solve sums |B u* - W e|, |grad| and |sigma| over the listed indices only, and the
+    Jacobi diagonal is set only there: each is 0 off the list, so the sums are the whole
+    grid's (a Bingham block released, with a divergence target)."""
+    from taichi_vp import reductions as red
+    grid, solver = collapse
+    solver.set_rheology(MODELS["bingham"])
+    solver.reset_stress()
+    dt = 0.01
+    solver.set_ustar(0.0, 0.0, -G * dt)
+    assert solver.solve(dt, divergence=0.05).converged
+    listed = np.zeros(grid.storage, bool)
+    idx = solver.act.to_numpy()[:solver.n_act]
+    listed[tuple(idx.T)] = True
+    assert 0 < solver.n_act < listed.size
+    arrays = {"B u* - W e": solver.bus, "grad": solver.grad, "sigma": solver.sigma,
+              "Jacobi diagonal": solver.precond.diagonal}
+    for name, arr in arrays.items():
+        a = arr.to_numpy()
+        assert np.abs(a).max() > 0.0, name
+        assert np.all(a[~listed] == 0.0), name
+    for arr in (solver.bus, solver.grad, solver.sigma):
+        whole = red.dot(arr, arr, grid.rows)
+        assert solver._dot_listed_or_all(arr, arr, True) == pytest.approx(whole, rel=1e-13)
+
+
 def test_index_list_is_the_marked_indices_in_order(rng):
     """The parallel prefix sum lists exactly the marked indices, in index order."""
     from taichi_vp import operators as ops
