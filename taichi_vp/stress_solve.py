@@ -34,7 +34,7 @@ from .pcg import PCG
 from . import reductions as red
 from .grid import MacGrid
 from .layout import PAD, CELL_EDGES, CELL_OFFSET
-from .rheology import Rheology, potential, NEWTONIAN
+from .rheology import Rheology, potential, NEWTONIAN, BINGHAM, HERSCHEL_BULKLEY
 
 
 # CG accuracy floor of a Newton step with a yield stress (SolverOptions.forcing_min): on the
@@ -170,6 +170,17 @@ class StressSolver:
                         float(rh.delta))
         self._model = (rh.kind, self._params)   # the potential the kernels use now
 
+    def _newtonian_model(self) -> tuple:
+        """The potential q^2 / (2 mubar) of a Newtonian fluid of viscosity mubar, as the
+        fluid's own kind: a Bingham or Herschel-Bulkley potential with no yield stress and
+        exponent m = 2 is that one (to round-off: a = x / (mubar q) with x = q), so a cold
+        start's predictor runs in the kernels the solve builds anyway instead of a second
+        set compiled for NEWTONIAN (about 0.5 s of a run's start)."""
+        mubar, _, _, delta = self._params
+        if self.rheology.kind in (BINGHAM, HERSCHEL_BULKLEY):
+            return (self.rheology.kind, (mubar, 0.0, 2.0, delta))
+        return (NEWTONIAN, self._params)
+
     # -- data in and out -----------------------------------------------------------------
     def set_ustar(self, u, v, w) -> None:
         """u* on x-, y- and z-faces (m/s), logical shapes (scalars broadcast)."""
@@ -296,7 +307,7 @@ class StressSolver:
         if self.rheology.yield_stress > 0 and cold:
             # Cold start of a yield-stress fluid: the Newtonian solution of viscosity mubar is
             # the predictor (one Newton step; it removes the singular rigid-zone start).
-            self._model = (NEWTONIAN, self._params)
+            self._model = self._newtonian_model()
             _, n0, c0, b0, _, _ = self._newton_loop(sdt, inv_h, scale, True,
                                                       max(opt.tol, 1e-4))
             newton, cg_total, backtracks = n0, c0, b0

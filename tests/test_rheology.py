@@ -81,3 +81,25 @@ def test_taichi_potential_matches_numpy(rh):
     far = q - rh.shear_yield_stress > 1.0   # away from the kink (and HB's capped curvature)
     assert np.allclose(o[far, 2], (rh.d2f(q[far]) - rh.df(q[far]) / q[far]) / q[far] ** 2,
                        rtol=1e-10, atol=1e-14)
+
+
+@pytest.mark.parametrize("rh", [vp.bingham(3.0, 40.0), vp.herschel_bulkley(3.0, 40.0, 0.7),
+                                vp.herschel_bulkley(3.0, 40.0, 1.6)])
+def test_cold_start_predictor_is_newtonian_in_the_fluids_own_kernels(rh):
+    """A yield-stress fluid's cold start predicts with the Newtonian potential of viscosity
+    mubar, evaluated by the fluid's own kind (no second set of kernels): the same f, f'/q
+    and no extra curvature, to round-off."""
+    solver = vp.StressSolver(vp.MacGrid((4, 4, 4), 0.1), rh, 1000.0)
+    kind, params = solver._newtonian_model()
+    assert kind == rh.kind
+    q = np.linspace(0.5, 90.0, 200)
+    j2 = q ** 2 - rh.delta ** 2
+    a_in = ti.ndarray(ti.f64, q.shape)
+    a_in.from_numpy(j2)
+    out = ti.ndarray(ti.f64, (q.size, 3))
+    _eval(kind, a_in, out, *params)
+    o = out.to_numpy()
+    newt = vp.newtonian(rh.mubar)
+    assert np.allclose(o[:, 0], newt.f(q), rtol=1e-13, atol=0.0)
+    assert np.allclose(o[:, 1], 1.0 / rh.mubar, rtol=1e-13, atol=0.0)
+    assert np.all(np.abs(o[:, 2]) * q ** 2 <= 1e-13 / rh.mubar)
