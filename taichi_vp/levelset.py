@@ -289,13 +289,20 @@ def _eikonal(a, b, c, h):
 
 
 @ti.func
+def _unit(c):
+    """The unit vector along axis ``c`` (a runtime index: ``ti.Vector.unit`` needs a
+    constant one)."""
+    e = ti.Vector([0, 0, 0])
+    e[c] = 1
+    return e
+
+
+@ti.func
 def _neighbour(I, t):
     """(axis d, index) of cell I's face neighbour t in 0..5: -x, +x, -y, +y, -z, +z. (The
     six neighbours as a loop, not unrolled: one copy of a stencil's body to build.)"""
     d = t // 2
-    L = I
-    L[d] += 2 * (t % 2) - 1
-    return d, L
+    return d, I + (2 * (t % 2) - 1) * _unit(d)
 
 
 @ti.kernel
@@ -496,14 +503,6 @@ def fractions_supersample(phi, wc, h, s, walls, offset=0.0):
 # ---------------------------------------------------------------------------------------
 # velocity extrapolation
 # ---------------------------------------------------------------------------------------
-@ti.func
-def _unit(c):
-    """The unit vector along axis ``c`` (a runtime index)."""
-    e = ti.Vector([0, 0, 0])
-    e[c] = 1
-    return e
-
-
 @ti.func
 def _face_phi(phi: ti.template(), L, c, n, walls):
     return 0.5 * (_cell(phi, L - _unit(c), n, walls) + _cell(phi, L, n, walls))

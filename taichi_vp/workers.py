@@ -190,7 +190,8 @@ def scatter_add(out: ti.template(), spare: ti.template(), chunk, J, k: ti.templa
     constant, or an index known at run time: one copy of a caller's body for all its
     components), for chunk ``chunk`` of ``chunks``: 0 chunks (one parallel loop), an atomic
     add into out; 1, a load and a store into out (spare is never read); more, in the
-    chunk's own task, a load and a store into spare[chunk, J][first + max(k, 0)]."""
+    chunk's own task, a load and a store into spare[chunk, J][first + k] (first for a
+    scalar)."""
     scalar = ti.static(isinstance(k, int) and k < 0)
     if ti.static(chunks == 0):
         if ti.static(scalar):
