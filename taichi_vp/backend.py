@@ -151,6 +151,36 @@ def numpy_real():
 CPU_DEVICES = ("x64", "arm64")
 
 
+def host_array(dtype, n: int):
+    """A small 1-D array of ``dtype`` (``ti.i32``, or :func:`real`) that kernels write and
+    the host reads after each launch (a loop's state and counters), zeroed. On a CPU a
+    numpy array: a kernel takes it by pointer, so reading it is free, where a Taichi
+    ndarray's ``to_numpy`` launches a copy kernel (0.2-0.35 ms each in the paper's slump,
+    two a CG solve). Elsewhere a Taichi ndarray (a numpy argument would be copied to the
+    device and back at every launch). Read it with :func:`read_host`, zero it with
+    :func:`zero_host`."""
+    import numpy as np
+
+    if on_cpu():
+        return np.zeros(int(n), dtype=np.int32 if dtype == ti.i32 else numpy_real())
+    a = ti.ndarray(dtype, int(n))
+    a.fill(0)
+    return a
+
+
+def read_host(a):
+    """The values of a :func:`host_array` (the array itself on a CPU: read it before the
+    next launch that writes it)."""
+    return a if not hasattr(a, "to_numpy") else a.to_numpy()
+
+
+def zero_host(a) -> None:
+    if hasattr(a, "to_numpy"):
+        a.fill(0)
+    else:
+        a[:] = 0
+
+
 def on_cpu() -> bool:
     """Whether Taichi runs on the CPU (after :func:`init`)."""
     return _state["device"] in CPU_DEVICES

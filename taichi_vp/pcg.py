@@ -91,7 +91,7 @@ class PCG:
         self.part2 = ti.ndarray(real, size // CHUNK + 1)   # chunk sums
         self.part_v = ti.Vector.ndarray(2, real, size)     # (r.r, r.z) partial sums
         self.part2_v = ti.Vector.ndarray(2, real, size // CHUNK + 1)
-        self.scal = ti.ndarray(real, N_SCALARS)            # see RZ .. RZ_NEXT
+        self.scal = backend.host_array(real, N_SCALARS)    # see RZ .. RZ_NEXT
         self.check_every = 4      # CG iterations between reads of the device scalars
         self.parallel_min = parallel_min()
         self.workers = cg_workers()
@@ -112,19 +112,21 @@ class PCG:
         fused = diagonal is not None
         pinv = diagonal if fused else self.z
         serial = n < self.parallel_min
-        _cg_init(act, n, grad, pinv, self.r, self.z, self.p, d, self.part, self.part2,
-                 self.scal, fused, serial)
-        if fused and self.workers > 1 and serial:
+        workers = fused and self.workers > 1 and serial
+        if not workers or max_its < 1:
+            _cg_init(act, n, grad, pinv, self.r, self.z, self.p, d, self.part, self.part2,
+                     self.scal, fused, serial)
+        if workers:
             if max_its < 1:
                 return 0, False
-            self.ctl.fill(0)
-            _cg_workers(act, n, pinv, self.r, self.z, self.p, self.hp, d, self.part2,
-                        self.part2_v, self.scal, self.ctl, atol, max_its, *hessian_args,
-                        self.workers)
-            if int(self.ctl.to_numpy()[wk.ERROR]):
+            backend.zero_host(self.ctl)
+            _cg_workers(act, n, grad, pinv, self.r, self.z, self.p, self.hp, d, self.part,
+                        self.part2, self.part2_v, self.scal, self.ctl, atol, max_its,
+                        *hessian_args, self.workers, True)
+            if int(backend.read_host(self.ctl)[wk.ERROR]):
                 raise RuntimeError("the CG workers waited past their bound (a bug in the "
                                    "worker loop); set TAICHI_VP_CG_WORKERS=1 to run without")
-            s = self.scal.to_numpy()
+            s = backend.read_host(self.scal)
             state, its = int(s[STATE]), int(s[ITS])
             if state == BREAKDOWN:
                 return its, its > 0
@@ -140,7 +142,7 @@ class PCG:
                               self.part2, self.part_v, self.part2_v, self.scal, atol,
                               max_its, *hessian_args, fused, serial, per_launch)
             launched += batch * per_launch
-            s = self.scal.to_numpy()
+            s = backend.read_host(self.scal)
             state, its = int(s[STATE]), int(s[ITS])
             if state != RUNNING or launched >= max_its:
                 break
@@ -247,17 +249,21 @@ def _cg_iteration(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
 
 
 @ti.kernel
-def _cg_workers(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
-                r: ti.types.ndarray(), z: ti.types.ndarray(), p: ti.types.ndarray(),
-                hp: ti.types.ndarray(), d: ti.types.ndarray(), part2: ti.types.ndarray(),
-                part2_v: ti.types.ndarray(), scal: ti.types.ndarray(),
-                ctl: ti.types.ndarray(), atol: float, max_its: ti.i32,
+def _cg_workers(act: ti.types.ndarray(), n: ti.i32, grad: ti.types.ndarray(),
+                pinv: ti.types.ndarray(), r: ti.types.ndarray(), z: ti.types.ndarray(),
+                p: ti.types.ndarray(),
+                hp: ti.types.ndarray(), d: ti.types.ndarray(), part: ti.types.ndarray(),
+                part2: ti.types.ndarray(), part2_v: ti.types.ndarray(),
+                scal: ti.types.ndarray(), ctl: ti.types.ndarray(), atol: float, max_its: ti.i32,
                 sig: ti.types.ndarray(), coef: ti.types.ndarray(), ws: ti.types.ndarray(),
                 wf: ti.types.ndarray(), diag_b: ti.types.ndarray(), tv: ti.types.ndarray(),
                 tv2: ti.types.ndarray(), walls: ops.walls_t, inv_h: float, sdt: float,
-                eps: float, periodic: ti.template(), workers: ti.template()):
+                eps: float, periodic: ti.template(), workers: ti.template(),
+                init: ti.template()):
     """The whole Jacobi-preconditioned CG loop in one launch, by ``workers`` workers
-    (taichi_vp.workers) taking the chunks of its stages: (0) the state from the sums of
+    (taichi_vp.workers) taking the chunks of its stages: with ``init``, first _cg_init's
+    work (r = -grad, z = pinv r, p = d = 0, the scalars, r.z's block sums; else the loop
+    goes on from the state scal and the vectors hold); then in each iteration (0) the state from the sums of
     the iteration before (converged, capped), beta and p = z + beta p; (1 ..) the stages
     of the Hessian product Hp (ops.hessian_chunk) with p.Hp's block sums; (last) alpha (or
     breakdown), d += alpha p, r -= alpha Hp, z = pinv r and the block sums of r.r and
@@ -267,19 +273,23 @@ def _cg_workers(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
         if wk.is_worker(w):
             me = w // wk.BLOCK
             nh = ti.static(ops.hess_chunk_stages(periodic))
+            first = ti.static(1 if init else 0)     # stages before the first iteration's
             s = 0
             while True:
                 wk.wait_done(ctl, s * workers)
                 if wk.stopped(ctl):      # (also set by a wait past its bound)
                     break
-                it = s // (nh + 2)
-                st = s % (nh + 2)
+                it = (s - first) // (nh + 2)
+                st = (s - first) % (nh + 2)
                 for j in range(workers):
                     c = (me + j) % workers
                     if wk.claim(ctl, c, s):
-                        if st == 0:
-                            _cg_direction_chunk(c, workers, it, act, n, z, p, part2_v, scal,
-                                                ctl, atol, max_its)
+                        if ti.static(init) and s == 0:
+                            _cg_init_chunk(c, workers, act, n, grad, pinv, r, z, p, d, part,
+                                           part2, scal)
+                        elif st == 0:
+                            _cg_direction_chunk(c, workers, it, act, n, z, p, part2, part2_v,
+                                                scal, ctl, atol, max_its, init)
                         elif st == nh + 1:
                             _cg_update_chunk(c, workers, it, act, n, pinv, r, z, p, hp, d,
                                              part2, part2_v, scal, ctl)
@@ -292,16 +302,50 @@ def _cg_workers(act: ti.types.ndarray(), n: ti.i32, pinv: ti.types.ndarray(),
 
 
 @ti.func
+def _cg_init_chunk(c, workers, act: ti.template(), n, grad: ti.template(), pinv: ti.template(),
+                   r: ti.template(), z: ti.template(), p: ti.template(), d: ti.template(),
+                   part: ti.template(), part2: ti.template(), scal: ti.template()):
+    """_cg_init's work (fused) on chunk c: r = -grad, z = pinv r, p = d = 0 and the block
+    sums of r.z, in the order of sum_listed (so the same bits); chunk 0 sets the scalars
+    (r.z is summed from the blocks by the first iteration's stage 0)."""
+    b0, b1 = wk.listed_blocks(c, workers, n)
+    for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
+        I = act[k]
+        rk = -grad[I]
+        r[I] = rk
+        p[I] = p[I] * 0.0
+        d[I] = d[I] * 0.0
+        zk = pinv[I] * rk
+        z[I] = zk
+        part[k] = (rk * zk).sum()
+    for b in range(b0, b1):     # (sum_listed's loop, so the same bits)
+        sb = part[b * CHUNK] * 0.0
+        for k in range(b * CHUNK, ti.min(n, (b + 1) * CHUNK)):
+            sb += part[k]
+        part2[b] = sb
+    if c == 0:
+        for i in range(scal.shape[0]):
+            scal[i] = 0.0
+        scal[RZ] = 1.0
+
+
+@ti.func
 def _cg_direction_chunk(c, workers, it, act: ti.template(), n, z: ti.template(),
-                        p: ti.template(), part2_v: ti.template(), scal: ti.template(),
-                        ctl: ti.template(), atol, max_its):
+                        p: ti.template(), part2: ti.template(), part2_v: ti.template(),
+                        scal: ti.template(), ctl: ti.template(), atol, max_its,
+                        init: ti.template()):
     """Stage 0 of iteration it, chunk c: stop (converged, capped) or p = z + beta p."""
     rz = 0.0 * atol
     rr = 0.0 * atol
     beta = 0.0 * atol
     state = RUNNING
     if it == 0:
-        rz = scal[RZ_NEXT]
+        if ti.static(init):
+            rz = wk.sum_blocks(part2, n)
+            if c == 0:
+                scal[RZ_NEXT] = rz      # (as _cg_init leaves it)
+        else:
+            rz = scal[RZ_NEXT]
     else:
         sums = wk.sum_blocks(part2_v, n)
         rr = sums[0]

@@ -25,6 +25,7 @@ bug, not a slow machine: about a minute) sets ``ctl[ERROR]`` and ``ctl[STOP]`` a
 
 import taichi as ti
 
+from . import backend
 from . import reductions as red
 from .reductions import CHUNK
 
@@ -39,8 +40,9 @@ SPIN_LIMIT = 2_000_000_000
 
 
 def ctl_array():
-    """The counters of a worker loop (reset with ``fill(0)`` before each launch)."""
-    return ti.ndarray(ti.i32, N_CTL)
+    """The counters of a worker loop (backend.host_array; reset with backend.zero_host
+    before each launch)."""
+    return backend.host_array(ti.i32, N_CTL)
 
 
 def check_workers(workers: int) -> int:

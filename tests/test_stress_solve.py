@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import taichi_vp as vp
-from taichi_vp import pcg
+from taichi_vp import backend, pcg
 
 from helpers import layer, block, max_active
 
@@ -352,7 +352,7 @@ def test_cg_workers_report_the_cap_and_the_iterations(collapse, monkeypatch):
                                            solver.grad, solver.dirn, 0.0, cap))
                 if cap:
                     dirs.append(solver.dirn.to_numpy())
-                    assert int(solver.cg.scal.to_numpy()[pcg.STATE]) == pcg.CAPPED
+                    assert int(backend.read_host(solver.cg.scal)[pcg.STATE]) == pcg.CAPPED
     finally:
         solver.cg.workers = pcg.cg_workers()
     assert got == [(7, False), (0, False)] * 2

@@ -58,7 +58,7 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None,
             workers: int = 1) -> dict:
     import numpy as np
     import taichi as ti
-    from taichi_vp import pcg
+    from taichi_vp import backend, pcg
 
     sim, dt = bingham_slump_at(res, t)
     so = sim.win.solver
@@ -66,23 +66,26 @@ def measure(res: int, t: float, batches: int, per_batch: int, serial=None,
     args = so.hessian_args(dt / so.density)
     n = so.n_act
     serial = n < cg.parallel_min if serial is None else serial
-    scal = cg.scal.to_numpy()
+    scal = backend.read_host(cg.scal).copy()
 
     def batch(state):
         scal[pcg.STATE] = state
         scal[pcg.ITS] = 0
-        cg.scal.from_numpy(scal)
+        if hasattr(cg.scal, "from_numpy"):
+            cg.scal.from_numpy(scal)
+        else:
+            cg.scal[:] = scal
         ti.sync()
         if workers > 1:     # the whole loop in one launch (pcg._cg_workers), capped
             its = per_batch * pcg.UNROLL
-            cg.ctl.fill(0)
+            backend.zero_host(cg.ctl)
             ti.sync()
             t0 = time.perf_counter()
-            pcg._cg_workers(so.act, n, so.precond.diagonal, cg.r, cg.z, cg.p, cg.hp,
-                            so.dirn, cg.part2, cg.part2_v, cg.scal, cg.ctl, 0.0, its,
-                            *args, workers)
+            pcg._cg_workers(so.act, n, so.grad, so.precond.diagonal, cg.r, cg.z, cg.p,
+                            cg.hp, so.dirn, cg.part, cg.part2, cg.part2_v, cg.scal, cg.ctl, 0.0, its,
+                            *args, workers, False)
             ti.sync()
-            assert int(cg.scal.to_numpy()[pcg.ITS]) == its
+            assert int(backend.read_host(cg.scal)[pcg.ITS]) == its
             return (time.perf_counter() - t0) / its
         t0 = time.perf_counter()
         for _ in range(per_batch):
