@@ -32,10 +32,17 @@ _EDGE_NODE_AXES = tuple(tuple(d for d in range(3) if STRESS_OFFSET[s][d] == 0.0)
 
 
 @ti.func
-def _at(d: ti.template(), t, p, q):
-    """Index vector with component ``d`` = t and the other two = (p, q) in axis order."""
-    return ti.Vector([t, p, q]) if ti.static(d == 0) else (
-        ti.Vector([p, t, q]) if ti.static(d == 1) else ti.Vector([p, q, t]))
+def _at(d, t, p, q):
+    """Index vector with component ``d`` = t and the other two = (p, q) in axis order (d
+    known when the kernel is built, or at run time: see :func:`_ghost_planes`)."""
+    return ti.Vector([ti.select(d == 0, t, p), ti.select(d == 0, p, ti.select(d == 1, t, q)),
+                      ti.select(d == 2, t, q)])
+
+
+@ti.func
+def _dim(a: ti.template(), d):
+    """a.shape[d] (d known when the kernel is built, or at run time)."""
+    return ti.select(d == 0, a.shape[0], ti.select(d == 1, a.shape[1], a.shape[2]))
 
 
 @ti.func
@@ -56,48 +63,76 @@ def _factor(kind):
 # ---------------------------------------------------------------------------------------
 # ghost layers
 # ---------------------------------------------------------------------------------------
+@ti.func
+def _ghost_planes(a: ti.template(), walls, point: ti.template(), reverse: ti.template(),
+                  serial: ti.template()):
+    """point(a, walls, d, p, q) over the plane of lines across each axis d, one axis after
+    the other (0, 1, 2; 2, 1, 0 with ``reverse``), as stages of a kernel (call at kernel
+    level). On a CPU (or where ``serial``) one serial loop whose axis is a run-time index:
+    one copy of point's code where three unrolled axes made three, which a warm start
+    builds and turns into machine code (docs/performance.md); the same points in the same
+    order. On a GPU a parallel loop over each axis's plane."""
+    if ti.static(backend.small_loops_serial(serial)):
+        ti.loop_config(serialize=True)
+        for j in range(3):
+            d = j
+            if ti.static(reverse):
+                d = 2 - j
+            for p, q in ti.ndrange(ti.select(d == 0, a.shape[1], a.shape[0]),
+                                   ti.select(d == 2, a.shape[1], a.shape[2])):
+                point(a, walls, d, p, q)
+    else:
+        for d in ti.static((2, 1, 0) if reverse else (0, 1, 2)):
+            for p, q in ti.ndrange(a.shape[_OTHER[d][0]], a.shape[_OTHER[d][1]]):
+                point(a, walls, d, p, q)
+
+
+@ti.func
+def fill_face_ghosts_f(vel: ti.template(), walls, serial: ti.template()):
+    """:func:`fill_face_ghosts` as stages of a larger kernel (call at kernel level)."""
+    _ghost_planes(vel, walls, fill_face_ghost_at, False, serial)
+
+
+@ti.func
+def fold_face_ghosts_f(vel: ti.template(), walls, serial: ti.template()):
+    """:func:`fold_face_ghosts` as stages of a larger kernel (call at kernel level)."""
+    _ghost_planes(vel, walls, fold_face_ghost_at, True, serial)
+
+
 @ti.kernel
 def fill_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
     """Fill the ghost faces of a face array (3 components) from the walls' rules
     (axis by axis, so corner ghosts compose: the loops of one kernel run in order)."""
-    for d in ti.static(range(3)):
-        _fill_face_ghosts_axis(vel, walls, d, False)
+    fill_face_ghosts_f(vel, walls, False)
 
 
 @ti.kernel
 def fold_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
     """Adjoint of :func:`fill_face_ghosts`: add what ghost faces hold into the faces they
     copy, with the same factors, and clear the ghosts (axes in reverse order)."""
-    for d in ti.static((2, 1, 0)):
-        _fold_face_ghosts_axis(vel, walls, d, False)
+    fold_face_ghosts_f(vel, walls, False)
 
 
 @ti.func
-def _fill_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: ti.template()):
-    ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
-    for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
-        fill_face_ghost_at(vel, walls, d, p, q)
-
-
-@ti.func
-def _ghost_line(vel: ti.template(), walls, d: ti.template(), p, q):
+def _ghost_line(vel: ti.template(), walls, d, p, q):
     """Line (p, q) across axis d: the low wall's kind, the ghost factors of the two walls,
     and the storage indices of its first and last faces and of its two ghosts."""
-    nd = vel.shape[d] - 2 * PAD - 1
+    nd = _dim(vel, d) - 2 * PAD - 1
     return (walls[2 * d], _factor(walls[2 * d]), _factor(walls[2 * d + 1]),
             _at(d, PAD, p, q), _at(d, PAD + nd - 1, p, q), _at(d, PAD - 1, p, q),
             _at(d, PAD + nd, p, q))
 
 
 @ti.func
-def fill_face_ghost_at(vel: ti.template(), walls, d: ti.template(), p, q):
-    """The ghost faces of line (p, q) across axis d (one point of a ghost fill's plane)."""
+def fill_face_ghost_at(vel: ti.template(), walls, d, p, q):
+    """The ghost faces of line (p, q) across axis d (one point of a ghost fill's plane; d
+    known when the kernel is built, or at run time)."""
     kind_lo, fl, fh, i_first, i_last, i_low, i_high = _ghost_line(vel, walls, d, p, q)
     for c in ti.static(range(3)):
-        if ti.static(c == d):
+        if c == d:
             # (a branch-free select: Taichi 1.7 mis-compiles two ifs on one condition here)
             vel[i_high][c] = ti.select(kind_lo == PERIODIC, vel[i_first][c], vel[i_high][c])
-        if ti.static(c != d):
+        else:
             if kind_lo == PERIODIC:
                 vel[i_low][c] = vel[i_last][c]
                 vel[i_high][c] = vel[i_first][c]
@@ -107,22 +142,16 @@ def fill_face_ghost_at(vel: ti.template(), walls, d: ti.template(), p, q):
 
 
 @ti.func
-def _fold_face_ghosts_axis(vel: ti.template(), walls, d: ti.template(), serial: ti.template()):
-    ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
-    for p, q in ti.ndrange(vel.shape[_OTHER[d][0]], vel.shape[_OTHER[d][1]]):
-        fold_face_ghost_at(vel, walls, d, p, q)
-
-
-@ti.func
-def fold_face_ghost_at(vel: ti.template(), walls, d: ti.template(), p, q):
-    """The fold of line (p, q)'s ghost faces across axis d (one point of a fold's plane)."""
+def fold_face_ghost_at(vel: ti.template(), walls, d, p, q):
+    """The fold of line (p, q)'s ghost faces across axis d (one point of a fold's plane; d
+    known when the kernel is built, or at run time)."""
     kind_lo, fl, fh, i_first, i_last, i_low, i_high = _ghost_line(vel, walls, d, p, q)
     for c in ti.static(range(3)):
-        if ti.static(c == d):
+        if c == d:
             is_p = kind_lo == PERIODIC
             vel[i_first][c] = vel[i_first][c] + ti.select(is_p, vel[i_high][c], 0.0)
             vel[i_high][c] = ti.select(is_p, 0.0, vel[i_high][c])
-        if ti.static(c != d):
+        else:
             glo = vel[i_low][c]
             ghi = vel[i_high][c]
             vel[i_low][c] = 0.0
@@ -144,16 +173,14 @@ def fill_cell_ghosts(a: ti.types.ndarray(), walls: walls_t):
 @ti.func
 def fill_cell_ghosts_f(a: ti.template(), walls, serial: ti.template()):
     """:func:`fill_cell_ghosts` as stages of a larger kernel (call at kernel level)."""
-    for d in ti.static(range(3)):
-        ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
-        for p, q in ti.ndrange(a.shape[_OTHER[d][0]], a.shape[_OTHER[d][1]]):
-            fill_cell_ghost_at(a, walls, d, p, q)
+    _ghost_planes(a, walls, fill_cell_ghost_at, False, serial)
 
 
 @ti.func
-def fill_cell_ghost_at(a: ti.template(), walls, d: ti.template(), p, q):
-    """The ghost cells of line (p, q) across axis d."""
-    nd = a.shape[d] - 2 * PAD - 1
+def fill_cell_ghost_at(a: ti.template(), walls, d, p, q):
+    """The ghost cells of line (p, q) across axis d (d known when the kernel is built, or
+    at run time)."""
+    nd = _dim(a, d) - 2 * PAD - 1
     if walls[2 * d] == PERIODIC:
         a[_at(d, PAD - 1, p, q)] = a[_at(d, PAD + nd - 1, p, q)]
         a[_at(d, PAD + nd, p, q)] = a[_at(d, PAD, p, q)]
@@ -171,19 +198,18 @@ def fill_stress_ghosts(sig: ti.types.ndarray(), walls: walls_t):
 @ti.func
 def fill_stress_ghosts_f(sig: ti.template(), walls, serial: ti.template()):
     """:func:`fill_stress_ghosts` as stages of a larger kernel (call at kernel level)."""
-    for d in ti.static(range(3)):
-        ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
-        for p, q in ti.ndrange(sig.shape[_OTHER[d][0]], sig.shape[_OTHER[d][1]]):
-            fill_stress_ghost_at(sig, walls, d, p, q)
+    _ghost_planes(sig, walls, fill_stress_ghost_at, False, serial)
 
 
 @ti.func
-def fill_stress_ghost_at(sig: ti.template(), walls, d: ti.template(), p, q):
-    """The ghost edge stresses of line (p, q) across axis d."""
-    nd = sig.shape[d] - 2 * PAD - 1
+def fill_stress_ghost_at(sig: ti.template(), walls, d, p, q):
+    """The ghost edge stresses of line (p, q) across axis d (d known when the kernel is
+    built, or at run time)."""
+    nd = _dim(sig, d) - 2 * PAD - 1
     if walls[2 * d] == PERIODIC:
         for s in ti.static(range(3, 6)):
-            if ti.static(d in _EDGE_NODE_AXES[s]):
+            a0, a1 = ti.static(_EDGE_NODE_AXES[s])     # (the edge's node-aligned axes)
+            if d == a0 or d == a1:
                 sig[_at(d, PAD + nd, p, q)][s] = sig[_at(d, PAD, p, q)][s]
 
 
@@ -302,8 +328,7 @@ def divergence_listed_stages(act: ti.template(), n, x: ti.template(), ws: ti.tem
     for k in range(n):
         I = act[k]
         out[I] = _divergence_at(x, ws, I) * inv_h
-    for d in ti.static((2, 1, 0)):
-        _fold_face_ghosts_axis(out, walls, d, serial)
+    fold_face_ghosts_f(out, walls, serial)
 
 
 @ti.func
@@ -329,8 +354,7 @@ def hessian_stages(act: ti.template(), n, x: ti.template(), sig: ti.template(),
     for k in range(n):
         I = act[k]
         tv2[I] = _scaled_at(tv, wf, I, sdt)
-    for d in ti.static(range(3)):
-        _fill_face_ghosts_axis(tv2, walls, d, serial)
+    fill_face_ghosts_f(tv2, walls, serial)
     gamma_stage(act, n, sig, x, coef, serial)
     if ti.static(periodic):
         fill_cell_ghosts_f(coef, walls, serial)

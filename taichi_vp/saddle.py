@@ -317,8 +317,7 @@ def _second_half(act: ti.types.ndarray(), n: ti.i32, z_u: ti.types.ndarray(),
                  serial: ti.template()):
     """z_s = Ct^-1 (r_s - B z_u) (Jacobi where Ct has no inverse), then
     (k_s, k_u) = K (z_s, z_u), and both gathered into the compact z and kz."""
-    for d in ti.static(range(3)):
-        ops._fill_face_ghosts_axis(z_u, walls, d, serial)
+    ops.fill_face_ghosts_f(z_u, walls, serial)
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
@@ -360,8 +359,7 @@ def _k_stages(act: ti.template(), n, ys: ti.template(), yu: ti.template(), sig: 
     fill: fill yu's ghosts first (else they must be filled)."""
     ops.divergence_listed_stages(act, n, ys, ws, q, walls, inv_h, serial)
     if ti.static(fill):
-        for d in ti.static(range(3)):
-            ops._fill_face_ghosts_axis(yu, walls, d, serial)
+        ops.fill_face_ghosts_f(yu, walls, serial)
     ops.gamma_stage(act, n, sig, ys, coef, serial)
     ti.loop_config(serialize=serial)
     for k in range(n):

@@ -751,8 +751,7 @@ def _evaluate_listed(act: ti.types.ndarray(), n: ti.i32, sig: ti.types.ndarray()
     for q in range(n):
         I = act[q]
         vel[I] = ops.velocity_at(bt, ustar, wf, fok, us, I, sdt, True)
-    for d in ti.static(range(3)):
-        ops._fill_face_ghosts_axis(vel, walls, d, serial)
+    ops.fill_face_ghosts_f(vel, walls, serial)
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
