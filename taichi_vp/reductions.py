@@ -143,9 +143,13 @@ def zero(a) -> None:
     at a time. Taichi's own fill loops over every element's index tuple, two integer
     divisions each, and for f64 and vector elements through a generic kernel: on this
     project's VM it took 2.1 ms for a 24 x 24 x 44 array of 3-vectors and 0.6 ms for f64
-    scalars, this 0.23 and 0.12 ms."""
+    scalars, this 0.23 and 0.12 ms. Scalar i32 arrays go to ``fill`` too: on a CPU or
+    with CUDA Taichi clears 32-bit scalars without a kernel (one kernel fewer to build at
+    the start)."""
     nd = len(a.shape)
-    if nd == 3:
+    if a.dtype == ti.i32 and not hasattr(a, "n"):
+        a.fill(0)
+    elif nd == 3:
         _zero3(a)
     elif nd == 4:
         _zero4(a)
