@@ -44,7 +44,6 @@ def init(arch: str = "cpu", precision: str = "f64", *, debug: bool = False,
         default_fp=ti.f64 if precision == "f64" else ti.f32,
         default_ip=ti.i32,
         offline_cache=True,
-        fast_math=False,
         debug=debug,
         log_level=ti.WARN,
     )
