@@ -126,3 +126,65 @@ def test_a_kernel_error_still_names_its_file_line_and_code():
     msg = str(info.value)
     assert __file__.split("/")[-1] in msg and "line" in msg and "in broken" in msg
     assert "no_such_name_here + 1.0" in msg and "^^^" in msg
+
+
+def _ghost_kernel(which):
+    """A kernel of one of the four ghost passes, built with the backend as it is now."""
+    import taichi as ti
+    point = (ops.fill_face_ghost_at, ops.fold_face_ghost_at, ops.fill_cell_ghost_at,
+             ops.fill_stress_ghost_at)[which]
+
+    @ti.kernel
+    def k(a: ti.types.ndarray(), walls: ops.walls_t):
+        ops._ghost_planes(a, walls, point, which == 1, False)
+    return k
+
+
+@pytest.mark.parametrize("walls", ["mixed", "periodic", "no_slip"])
+def test_ghost_passes_are_the_same_on_the_cpu_and_the_gpu_way(walls, rng, monkeypatch):
+    """A CPU fills and folds ghosts by one serial loop over the axis (a run-time index); a
+    GPU by a parallel loop per axis. Built both ways here (the GPU way by telling the
+    operators that small loops are parallel), all four passes give the same values, and
+    they change the array (the ghosts are written)."""
+    import taichi as ti
+    from taichi_vp import backend
+    grid = vp.MacGrid((5, 4, 3), 0.1, WALLS[walls])
+    wv = grid.walls_vec
+    arrays = (lambda: ti.Vector.ndarray(3, grid.real, grid.storage),
+              lambda: ti.Vector.ndarray(3, grid.real, grid.storage),
+              lambda: ti.ndarray(grid.real, grid.storage),
+              lambda: ti.Vector.ndarray(6, grid.real, grid.storage))
+    inputs, got = [], []
+    for i in range(4):                  # (a kernel is built at its first call)
+        a = arrays[i]()
+        x = rng.random(a.shape + ((a.n,) if hasattr(a, "n") else ()))
+        a.from_numpy(x)
+        _ghost_kernel(i)(a, wv)
+        inputs.append(x)
+        got.append(a.to_numpy())
+    monkeypatch.setattr(backend, "small_loops_serial", lambda serial=False: bool(serial))
+    for i in range(4):
+        a = arrays[i]()
+        a.from_numpy(inputs[i])
+        _ghost_kernel(i)(a, wv)
+        assert np.array_equal(a.to_numpy(), got[i]), i
+        if i < 3 or walls == "periodic":       # (edge ghosts change only on periodic axes)
+            assert np.abs(got[i] - inputs[i]).max() > 0, i
+
+
+def test_host_arrays_are_written_in_place_on_a_cpu():
+    """The CG's scalars and counters (backend.host_array) are numpy arrays a kernel writes
+    on a CPU: read back without a copy, zeroed in place."""
+    import taichi as ti
+    from taichi_vp import backend
+
+    @ti.kernel
+    def put(a: ti.types.ndarray(), v: ti.i32):
+        a[2] = v
+
+    a = backend.host_array(ti.i32, 4)
+    assert isinstance(a, np.ndarray) and not a.any()
+    put(a, 7)
+    assert backend.read_host(a) is a and a[2] == 7
+    backend.zero_host(a)
+    assert not a.any()
