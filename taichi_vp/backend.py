@@ -175,6 +175,7 @@ def read_host(a):
 
 
 def zero_host(a) -> None:
+    """Zero a :func:`host_array` in place."""
     if hasattr(a, "to_numpy"):
         a.fill(0)
     else:
