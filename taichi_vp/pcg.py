@@ -30,7 +30,7 @@ import taichi as ti
 from . import backend
 from . import operators as ops
 from . import workers as wk
-from .reductions import CHUNK, sum_listed, zero
+from .reductions import CHUNK, block_sum, sum_listed, zero
 
 # the scalars the CG loop keeps on the device
 RZ, BETA, ALPHA, RR, STATE, ITS, PAP, RZ_NEXT = range(8)
@@ -161,15 +161,7 @@ def _cg_init(act: ti.types.ndarray(), n: ti.i32, grad: ti.types.ndarray(),
     z = pinv r and its r.z for the first iteration."""
     ti.loop_config(serialize=serial)
     for k in range(n):
-        I = act[k]
-        rk = -grad[I]
-        r[I] = rk
-        p[I] = p[I] * 0.0
-        d[I] = d[I] * 0.0
-        if ti.static(fused):
-            zk = pinv[I] * rk
-            z[I] = zk
-            part[k] = (rk * zk).sum()
+        _cg_init_at(k, act, grad, pinv, r, z, p, d, part, fused)
     rz = 0.0
     if ti.static(fused):
         rz = sum_listed(part, part2, n, serial)
@@ -178,6 +170,22 @@ def _cg_init(act: ti.types.ndarray(), n: ti.i32, grad: ti.types.ndarray(),
         scal[i] = 0.0
     scal[RZ] = 1.0
     scal[RZ_NEXT] = rz
+
+
+@ti.func
+def _cg_init_at(k, act: ti.template(), grad: ti.template(), pinv: ti.template(),
+                r: ti.template(), z: ti.template(), p: ti.template(), d: ti.template(),
+                part: ti.template(), fused: ti.template()):
+    """Listed index k: r = -grad, p = d = 0; if fused, z = pinv r and part[k] = r.z."""
+    I = act[k]
+    rk = -grad[I]
+    r[I] = rk
+    p[I] = p[I] * 0.0
+    d[I] = d[I] * 0.0
+    if ti.static(fused):
+        zk = pinv[I] * rk
+        z[I] = zk
+        part[k] = (rk * zk).sum()
 
 
 @ti.kernel
@@ -310,20 +318,10 @@ def _cg_init_chunk(c, workers, act: ti.template(), n, grad: ti.template(), pinv:
     (r.z is summed from the blocks by the first iteration's stage 0)."""
     b0, b1 = wk.listed_blocks(c, workers, n)
     for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
-        I = act[k]
-        rk = -grad[I]
-        r[I] = rk
-        p[I] = p[I] * 0.0
-        d[I] = d[I] * 0.0
-        zk = pinv[I] * rk
-        z[I] = zk
-        part[k] = (rk * zk).sum()
-    for b in range(b0, b1):     # (sum_listed's loop, so the same bits)
-        sb = part[b * CHUNK] * 0.0
-        for k in range(b * CHUNK, ti.min(n, (b + 1) * CHUNK)):
-            sb += part[k]
-        part2[b] = sb
-    if c == 0:
+        _cg_init_at(k, act, grad, pinv, r, z, p, d, part, True)
+    for b in range(b0, b1):     # (sum_listed's chunk sums, so the same bits)
+        part2[b] = block_sum(part, b, n)
+    if c == 0:                  # (the scalars as _cg_init starts them)
         for i in range(scal.shape[0]):
             scal[i] = 0.0
         scal[RZ] = 1.0

@@ -105,6 +105,17 @@ CHUNK = 64   # entries per partial sum of a listed reduction
 
 
 @ti.func
+def block_sum(part: ti.template(), c, n):
+    """part[c CHUNK .. min(n, (c + 1) CHUNK)) summed in order: the chunk sums of
+    :func:`sum_listed`, also for a worker's chunks (the same loop, so the same rounding
+    however the compiler treats it)."""
+    s = part[c * CHUNK] * 0.0
+    for k in range(c * CHUNK, ti.min(n, (c + 1) * CHUNK)):
+        s += part[k]
+    return s
+
+
+@ti.func
 def sum_listed(part: ti.template(), part2: ti.template(), n, serial: ti.template()):
     """The sum of part[0 .. n) (scalars or vectors) in a fixed order: chunks of CHUNK in
     parallel on a GPU (serially on a CPU, or where ``serial``), then the chunk sums serially (call at kernel level, after the
@@ -113,10 +124,7 @@ def sum_listed(part: ti.template(), part2: ti.template(), n, serial: ti.template
     nch = (n + CHUNK - 1) // CHUNK
     ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
     for c in range(nch):
-        s = part[c * CHUNK] * 0.0
-        for k in range(c * CHUNK, ti.min(n, (c + 1) * CHUNK)):
-            s += part[k]
-        part2[c] = s
+        part2[c] = block_sum(part, c, n)
     total = part2[0] * 0.0
     ti.loop_config(serialize=True)
     for c in range(nch):

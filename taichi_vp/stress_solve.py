@@ -176,8 +176,8 @@ class StressSolver:
         exponent m = 2 is that one (to round-off: a = x / (mubar q) with x = q), so a cold
         start's predictor runs in the kernels the solve builds anyway instead of a second
         set compiled for NEWTONIAN (about 0.5 s of a run's start)."""
-        mubar, _, _, delta = self._params
         if self.rheology.kind in (BINGHAM, HERSCHEL_BULKLEY):
+            mubar, _, _, delta = self._params
             return (self.rheology.kind, (mubar, 0.0, 2.0, delta))
         return (NEWTONIAN, self._params)
 
