@@ -30,7 +30,7 @@ import taichi as ti
 from . import backend
 from . import operators as ops
 from . import workers as wk
-from .reductions import CHUNK, block_sum, sum_listed, zero
+from .reductions import CHUNK, chunk_sums, sum_listed, zero
 
 # the scalars the CG loop keeps on the device
 RZ, BETA, ALPHA, RR, STATE, ITS, PAP, RZ_NEXT = range(8)
@@ -319,8 +319,7 @@ def _cg_init_chunk(c, workers, act: ti.template(), n, grad: ti.template(), pinv:
     b0, b1 = wk.listed_blocks(c, workers, n)
     for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
         _cg_init_at(k, act, grad, pinv, r, z, p, d, part, True)
-    for b in range(b0, b1):     # (sum_listed's chunk sums, so the same bits)
-        part2[b] = block_sum(part, b, n)
+    chunk_sums(part, part2, b0, b1, n)      # (sum_listed's block sums on a CPU)
     if c == 0:                  # (the scalars as _cg_init starts them)
         for i in range(scal.shape[0]):
             scal[i] = 0.0

@@ -14,13 +14,21 @@ from .layout import PAD
 
 @ti.func
 def sum_rows(rows: ti.template()):
-    """The sum of a 2-D array of row sums, serially in index order (call at kernel level,
-    after the parallel loop that fills the rows)."""
+    """The sum of a 2-D array of row sums, in index order: each row's entries one after the
+    other, then the rows' sums in row order (call at kernel level, after the parallel loop
+    that fills the rows). One flat serial loop: as two nested loops, the inner one a plain
+    sum, LLVM's vectoriser and unroller made some 990 instructions of it (about 0.1 s of
+    code generation at every start, in each kernel that sums) and added in another order;
+    the row ends inside the loop keep it a scalar loop of some 200, adding as written."""
     total = 0.0
+    s = 0.0
+    n1 = rows.shape[1]
     ti.loop_config(serialize=True)
-    for i in range(rows.shape[0]):
-        for j in range(rows.shape[1]):
-            total += rows[i, j]
+    for q in range(rows.shape[0] * n1):
+        s += rows[q // n1, q % n1]
+        if (q + 1) % n1 == 0:
+            total += s
+            s = 0.0
     return total
 
 
@@ -68,10 +76,10 @@ def max_abs(a: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
             s = ti.max(s, ti.abs(a[i, j, k]).max())
         rows[i, j] = s
     total = 0.0
+    n1 = a.shape[1]
     ti.loop_config(serialize=True)
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            total = ti.max(total, rows[i, j])
+    for q in range(a.shape[0] * n1):     # (flat, as sum_rows)
+        total = ti.max(total, rows[q // n1, q % n1])
     return total
 
 
@@ -106,9 +114,8 @@ CHUNK = 64   # entries per partial sum of a listed reduction
 
 @ti.func
 def block_sum(part: ti.template(), c, n):
-    """part[c CHUNK .. min(n, (c + 1) CHUNK)) summed in order: the chunk sums of
-    :func:`sum_listed`, also for a worker's chunks (the same loop, so the same rounding
-    however the compiler treats it)."""
+    """part[c CHUNK .. min(n, (c + 1) CHUNK)) summed in order: a chunk sum of
+    :func:`sum_listed` on a GPU (one thread a chunk)."""
     s = part[c * CHUNK] * 0.0
     for k in range(c * CHUNK, ti.min(n, (c + 1) * CHUNK)):
         s += part[k]
@@ -116,19 +123,46 @@ def block_sum(part: ti.template(), c, n):
 
 
 @ti.func
+def chunk_sums(part: ti.template(), part2: ti.template(), b0, b1, n):
+    """part2[b] = the sum of part's block b (entries b CHUNK .. min(n, (b + 1) CHUNK)), in
+    index order, for the blocks b0 .. b1, by one serial loop that also returns the sum of
+    those block sums in block order: :func:`sum_listed`'s chunks on a CPU, and a CG
+    worker's. The block ends inside the loop keep it a scalar loop: a plain sum loop in a
+    loop over the blocks is what LLVM's vectoriser and unroller make some 870
+    instructions of (code generated at every start, in every kernel that sums), this some
+    240; and its rounding is then the order written, wherever the loop is compiled."""
+    s = part[0] * 0.0
+    total = s
+    for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
+        s += part[k]
+        if (k + 1) % CHUNK == 0 or k + 1 == n:
+            part2[k // CHUNK] = s
+            total += s
+            s = s * 0.0
+    return total
+
+
+@ti.func
 def sum_listed(part: ti.template(), part2: ti.template(), n, serial: ti.template()):
-    """The sum of part[0 .. n) (scalars or vectors) in a fixed order: chunks of CHUNK in
-    parallel on a GPU (serially on a CPU, or where ``serial``), then the chunk sums serially (call at kernel level, after the
-    loop that fills part; part2 holds at least ceil(n / CHUNK) entries). The order, and so
-    the result, is the same either way."""
+    """The sum of part[0 .. n) (scalars or vectors) in a fixed order: the sums of its
+    blocks of CHUNK, then the block sums in block order (call at kernel level, after the
+    loop that fills part; part2 holds at least ceil(n / CHUNK) entries, and is left with
+    the block sums). On a GPU (unless ``serial``) the blocks are summed in parallel, a
+    thread a block; on a CPU by :func:`chunk_sums`, one serial loop. The same order
+    either way, and so the same result but for what fast math lets the compiler
+    reassociate on a GPU."""
     nch = (n + CHUNK - 1) // CHUNK
-    ti.loop_config(serialize=ti.static(backend.small_loops_serial(serial)))
-    for c in range(nch):
-        part2[c] = block_sum(part, c, n)
-    total = part2[0] * 0.0
-    ti.loop_config(serialize=True)
-    for c in range(nch):
-        total += part2[c]
+    total = part[0] * 0.0
+    if ti.static(backend.small_loops_serial(serial)):
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            total = chunk_sums(part, part2, 0, nch, n)
+    else:
+        for c in range(nch):
+            part2[c] = block_sum(part, c, n)
+        ti.loop_config(serialize=True)
+        for c in range(nch):
+            total += part2[c]
     return total
 
 

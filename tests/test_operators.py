@@ -92,6 +92,71 @@ def test_reductions_are_deterministic(rng):
     assert np.isclose(vals.pop(), (a.to_numpy() ** 2).sum(), rtol=1e-12)
 
 
+def test_listed_and_row_sums_add_in_the_order_written(rng):
+    """On a CPU a listed sum (reductions.sum_listed: blocks of CHUNK, then the block sums)
+    and a sum of row sums (sum_rows: each row, then the rows' sums) add in index order, one
+    addition at a time, as written:
+    bit for bit the sums that Python's float additions give in that order, over values
+    spread across twelve decades (a sum the compiler vectorises adds in another order and
+    rounds differently). The block sums are left in part2, and a CG worker's range of
+    blocks (chunk_sums) gives the same block sums."""
+    import taichi as ti
+    CH = red.CHUNK
+
+    @ti.kernel
+    def listed(part: ti.types.ndarray(), part2: ti.types.ndarray(), n: ti.i32) -> float:
+        return red.sum_listed(part, part2, n, False)
+
+    @ti.kernel
+    def blocks(part: ti.types.ndarray(), part2: ti.types.ndarray(), b0: ti.i32, b1: ti.i32,
+               n: ti.i32) -> float:
+        total = 0.0
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            total = red.chunk_sums(part, part2, b0, b1, n)
+        return total
+
+    @ti.kernel
+    def rows_sum(rows: ti.types.ndarray()) -> float:
+        return red.sum_rows(rows)
+
+    for n in (1, CH, 5 * CH + 17):
+        x = rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n)
+        part, part2 = ti.ndarray(ti.f64, n), ti.ndarray(ti.f64, n // CH + 1)
+        part.from_numpy(x)
+        want_blocks = []
+        for b in range(0, n, CH):
+            s = 0.0
+            for v in x[b:b + CH]:
+                s += float(v)
+            want_blocks.append(s)
+        want = 0.0
+        for s in want_blocks:
+            want += s
+        assert listed(part, part2, n) == want, n
+        nb = len(want_blocks)
+        assert list(part2.to_numpy()[:nb]) == want_blocks, n
+        part2.fill(0.0)
+        lo = nb // 2
+        got = blocks(part, part2, lo, nb, n)
+        assert list(part2.to_numpy()[lo:nb]) == want_blocks[lo:], n
+        assert not part2.to_numpy()[:lo].any()
+        tail = 0.0
+        for s in want_blocks[lo:]:
+            tail += s
+        assert got == tail, n
+    r = rng.normal(size=(7, 9)) * 10.0 ** rng.uniform(-6, 6, (7, 9))
+    rows = ti.ndarray(ti.f64, r.shape)
+    rows.from_numpy(r)
+    want = 0.0
+    for row in r:
+        s = 0.0
+        for v in row:
+            s += float(v)
+        want += s
+    assert rows_sum(rows) == want
+
+
 def test_zero_clears_every_kind_of_array(rng):
     """reductions.zero clears 3-D and 4-D arrays of scalars and vectors, every element
     (the last row and column included), and nothing else."""
