@@ -55,6 +55,7 @@ def init(arch: str = "cpu", precision: str = "f64", *, debug: bool = False,
     if not debug:
         _lighter_source_positions()
         _sources_read_once()
+    _host_copies()
     ti.init(**kwargs)
     _state["arch"] = arch
     _state["precision"] = precision
@@ -132,6 +133,97 @@ def _sources_read_once() -> None:
         fill=functools.lru_cache(maxsize=None)(textwrap.fill),
         dedent=functools.lru_cache(maxsize=None)(textwrap.dedent))
     ki._taichi_vp_read_once = True
+
+
+def _host_view(a):
+    """A numpy view of a Taichi ndarray's memory on a CPU (where it is the host's), or None
+    (another device, a type numpy has no view for, an empty or padded array)."""
+    import ctypes
+
+    import numpy as np
+    from taichi.lang import impl
+    from taichi.lang.util import to_numpy_type
+
+    if impl.current_cfg().arch not in (ti.x64, ti.arm64):
+        return None
+    try:
+        dt = np.dtype(to_numpy_type(a.dtype))
+        shape = tuple(int(v) for v in a.arr.total_shape())
+        count = int(np.prod(shape, dtype=np.int64))
+        if count == 0 or a.arr.element_size() * a.arr.nelement() != count * dt.itemsize:
+            return None
+        ptr = impl.get_runtime().prog.get_ndarray_data_ptr_as_int(a.arr)
+    except Exception:                   # (whatever this Taichi lacks: its own copies)
+        return None
+    if not ptr:
+        return None
+    buf = (ctypes.c_char * (count * dt.itemsize)).from_address(ptr)
+    return np.frombuffer(buf, dtype=dt).reshape(shape)
+
+
+def _host_copies() -> None:
+    """On a CPU, Taichi 1.7 copies an ndarray to and from numpy (``to_numpy``,
+    ``from_numpy``, ``copy_from``, and ``fill`` of f64 or vector arrays) by kernels of its
+    own, one for each kind of array: each more code to generate at every start (seven in
+    the paper's slump: about 0.2 s of it) and a launch per copy. A CPU ndarray's memory is
+    the host's, so here those copies go through a numpy view of it (:func:`_host_view`):
+    the same values, the same checks of the argument, a fresh array from ``to_numpy``.
+    On another device, and for what has no view, Taichi's own. Only for Taichi 1.7 (its
+    methods' names and meaning); a no-op otherwise, and installed once."""
+    try:
+        from taichi.lang import impl
+        from taichi.lang._ndarray import Ndarray
+    except ImportError:
+        return
+    if tuple(ti.__version__[:2]) != (1, 7) or getattr(Ndarray, "_taichi_vp_host", False):
+        return
+    import numbers
+
+    import numpy as np
+
+    own = {name: getattr(Ndarray, name) for name in
+           ("_ndarray_to_numpy", "_ndarray_matrix_to_numpy", "_ndarray_from_numpy",
+            "_ndarray_matrix_from_numpy", "copy_from", "fill")}
+
+    def to_numpy(name):
+        def copy_out(self, *args, **kwargs):
+            v = _host_view(self)
+            if v is None:
+                return own[name](self, *args, **kwargs)
+            impl.get_runtime().sync()
+            return v.copy()
+        return copy_out
+
+    def from_numpy(name):
+        def copy_in(self, arr, *args, **kwargs):
+            v = _host_view(self)
+            if v is None or not isinstance(arr, np.ndarray) or arr.shape != v.shape:
+                return own[name](self, arr, *args, **kwargs)    # (its checks and messages)
+            impl.get_runtime().sync()
+            v[...] = arr
+        return copy_in
+
+    def copy_from(self, other):
+        v, w = _host_view(self), (_host_view(other) if isinstance(other, Ndarray) else None)
+        if v is None or w is None or v.shape != w.shape or v.dtype != w.dtype:
+            return own["copy_from"](self, other)
+        impl.get_runtime().sync()
+        v[...] = w
+
+    def fill(self, val):
+        v = _host_view(self) if isinstance(val, numbers.Number) else None
+        if v is None:                   # (a matrix value, another device: Taichi's own)
+            return own["fill"](self, val)
+        impl.get_runtime().sync()
+        v[...] = val
+
+    Ndarray._ndarray_to_numpy = to_numpy("_ndarray_to_numpy")
+    Ndarray._ndarray_matrix_to_numpy = to_numpy("_ndarray_matrix_to_numpy")
+    Ndarray._ndarray_from_numpy = from_numpy("_ndarray_from_numpy")
+    Ndarray._ndarray_matrix_from_numpy = from_numpy("_ndarray_matrix_from_numpy")
+    Ndarray.copy_from = copy_from
+    Ndarray.fill = fill
+    Ndarray._taichi_vp_host = True
 
 
 def real():

@@ -237,6 +237,52 @@ def test_ghost_passes_are_the_same_on_the_cpu_and_the_gpu_way(walls, rng, monkey
             assert np.abs(got[i] - inputs[i]).max() > 0, i
 
 
+def test_ndarray_copies_on_a_cpu_need_no_kernel(rng, monkeypatch):
+    """On a CPU to_numpy, from_numpy, copy_from and fill go through a view of the ndarray's
+    memory (backend._host_copies), not through Taichi's copy kernels (here made to fail):
+    a kernel sees what from_numpy and fill wrote, to_numpy returns a fresh array of what a
+    kernel wrote, for scalar, vector and integer arrays. A value only Taichi knows how to
+    fill (a matrix) and a bad array still go to Taichi's own, with its messages."""
+    import taichi as ti
+    import taichi._kernels as tk
+
+    @ti.kernel
+    def twice(a: ti.types.ndarray(), b: ti.types.ndarray()):
+        for I in ti.grouped(a):
+            b[I] = 2 * a[I]
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a Taichi copy kernel was launched")
+
+    for name in ("ndarray_to_ext_arr", "ndarray_matrix_to_ext_arr", "ext_arr_to_ndarray",
+                 "ext_arr_to_ndarray_matrix", "ndarray_to_ndarray", "fill_ndarray",
+                 "fill_ndarray_matrix"):
+        monkeypatch.setattr(tk, name, refuse)
+    makers = (lambda: ti.ndarray(ti.f64, (3, 4, 5)), lambda: ti.ndarray(ti.i32, (7,)),
+              lambda: ti.Vector.ndarray(3, ti.f64, (4, 2, 3)),
+              lambda: ti.Vector.ndarray(6, ti.f32, (2, 5)))
+    for make in makers:
+        a, b, c = make(), make(), make()
+        shape = a.shape + ((a.n,) if hasattr(a, "n") else ())
+        x = (rng.normal(size=shape) * 100).astype(a.to_numpy().dtype)
+        a.from_numpy(x)
+        twice(a, b)
+        got = b.to_numpy()
+        assert np.array_equal(got, 2 * x)
+        got[...] = 0                          # (a copy: the ndarray keeps its values)
+        assert np.array_equal(b.to_numpy(), 2 * x)
+        c.copy_from(a)
+        assert np.array_equal(c.to_numpy(), x)
+        c.fill(3)
+        twice(c, b)
+        assert np.all(b.to_numpy() == 6)
+    m = ti.Vector.ndarray(3, ti.f64, (2,))
+    with pytest.raises(AssertionError, match="copy kernel"):
+        m.fill(ti.Vector([1.0, 2.0, 3.0]))    # (Taichi's own fill, refused here)
+    with pytest.raises(ValueError, match="Mismatch shape"):
+        m.from_numpy(np.zeros((3, 3)))
+
+
 def test_host_arrays_are_written_in_place_on_a_cpu():
     """The CG's scalars and counters (backend.host_array) are numpy arrays a kernel writes
     on a CPU: read back without a copy, zeroed in place."""
