@@ -135,9 +135,11 @@ def _sources_read_once() -> None:
     ki._taichi_vp_read_once = True
 
 
-def _host_view(a):
+def host_view(a):
     """A numpy view of a Taichi ndarray's memory on a CPU (where it is the host's), or None
-    (another device, a type numpy has no view for, an empty or padded array)."""
+    (another device, a type numpy has no view for, an empty or padded array). Valid while
+    the ndarray lives; read it after the kernels that write it (a CPU launch returns when
+    its kernel is done), and keep no copy of it past the ndarray."""
     import ctypes
 
     import numpy as np
@@ -166,7 +168,7 @@ def _host_copies() -> None:
     ``from_numpy``, ``copy_from``, and ``fill`` of f64 or vector arrays) by kernels of its
     own, one for each kind of array: each more code to generate at every start (seven in
     the paper's slump: about 0.2 s of it) and a launch per copy. A CPU ndarray's memory is
-    the host's, so here those copies go through a numpy view of it (:func:`_host_view`):
+    the host's, so here those copies go through a numpy view of it (:func:`host_view`):
     the same values, the same checks of the argument, a fresh array from ``to_numpy``.
     On another device, and for what has no view, Taichi's own. Only for Taichi 1.7 (its
     methods' names and meaning); a no-op otherwise, and installed once."""
@@ -187,7 +189,7 @@ def _host_copies() -> None:
 
     def to_numpy(name):
         def copy_out(self, *args, **kwargs):
-            v = _host_view(self)
+            v = host_view(self)
             if v is None:
                 return own[name](self, *args, **kwargs)
             impl.get_runtime().sync()
@@ -196,7 +198,7 @@ def _host_copies() -> None:
 
     def from_numpy(name):
         def copy_in(self, arr, *args, **kwargs):
-            v = _host_view(self)
+            v = host_view(self)
             if v is None or not isinstance(arr, np.ndarray) or arr.shape != v.shape:
                 return own[name](self, arr, *args, **kwargs)    # (its checks and messages)
             impl.get_runtime().sync()
@@ -204,14 +206,14 @@ def _host_copies() -> None:
         return copy_in
 
     def copy_from(self, other):
-        v, w = _host_view(self), (_host_view(other) if isinstance(other, Ndarray) else None)
+        v, w = host_view(self), (host_view(other) if isinstance(other, Ndarray) else None)
         if v is None or w is None or v.shape != w.shape or v.dtype != w.dtype:
             return own["copy_from"](self, other)
         impl.get_runtime().sync()
         v[...] = w
 
     def fill(self, val):
-        v = _host_view(self) if isinstance(val, numbers.Number) else None
+        v = host_view(self) if isinstance(val, numbers.Number) else None
         if v is None:                   # (a matrix value, another device: Taichi's own)
             return own["fill"](self, val)
         impl.get_runtime().sync()

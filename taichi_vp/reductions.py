@@ -2,10 +2,11 @@
 
 Each sum is taken in a fixed order (rows in parallel, then the row sums serially), so the same
 inputs give bit-identical results on the CPU however the threads are scheduled. And
-:func:`zero`, which clears an array by the same rows.
+:func:`zero`, which clears an array (by the same rows on a GPU; on a CPU through a numpy view).
 """
 
 
+import numpy as np
 import taichi as ti
 
 from . import backend
@@ -97,9 +98,18 @@ def sum_cells(a: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
     return sum_rows(rows)
 
 
+def count_nonfinite(a) -> int:
+    """How many entries of a (vector elements, or on a CPU any) are NaN or infinite (max()
+    would hide a NaN). On a CPU numpy counts them in a view of the array (no kernel to
+    build for each kind of array); elsewhere a kernel."""
+    v = backend.host_view(a)
+    if v is not None:
+        return int(v.size - np.count_nonzero(np.isfinite(v)))
+    return int(_count_nonfinite(a))
+
+
 @ti.kernel
-def count_nonfinite(a: ti.types.ndarray()) -> ti.i32:
-    """How many entries of a (vector elements) are NaN or infinite (max() would hide a NaN)."""
+def _count_nonfinite(a: ti.types.ndarray()) -> ti.i32:
     count = 0
     for I in ti.grouped(a):
         v = a[I]
@@ -181,13 +191,17 @@ def _zero4(a: ti.types.ndarray(ndim=4)):
 
 
 def zero(a) -> None:
-    """a = 0 (a 3-D or 4-D ndarray, scalar or vector elements; else ``a.fill(0)``), a row
-    at a time. Taichi's own fill loops over every element's index tuple, two integer
-    divisions each, and for f64 and vector elements through a generic kernel: on this
-    project's VM it took 2.1 ms for a 24 x 24 x 44 array of 3-vectors and 0.6 ms for f64
-    scalars, this 0.23 and 0.12 ms. Scalar i32 arrays go to ``fill`` too: on a CPU or
-    with CUDA Taichi clears 32-bit scalars without a kernel (one kernel fewer to build at
-    the start)."""
+    """a = 0 (a 3-D or 4-D ndarray, scalar or vector elements; else ``a.fill(0)``). On a
+    CPU through a numpy view of it (backend.host_view: no kernel to build at the start for
+    each kind of array). Elsewhere a row at a time: Taichi's own fill loops over every
+    element's index tuple, two integer divisions each, and for f64 and vector elements
+    through a generic kernel: on this project's VM it took 2.1 ms for a 24 x 24 x 44 array
+    of 3-vectors and 0.6 ms for f64 scalars, this 0.23 and 0.12 ms. Scalar i32 arrays go
+    to ``fill``, which Taichi does without a kernel on a CPU or with CUDA."""
+    v = backend.host_view(a)
+    if v is not None:
+        v[...] = 0
+        return
     nd = len(a.shape)
     if a.dtype == ti.i32 and not hasattr(a, "n"):
         a.fill(0)

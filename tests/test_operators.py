@@ -157,6 +157,32 @@ def test_listed_and_row_sums_add_in_the_order_written(rng):
     assert rows_sum(rows) == want
 
 
+def test_nonfinite_entries_are_counted(rng, monkeypatch):
+    """reductions.count_nonfinite counts the NaN and infinite entries (vector components
+    one by one) of vector arrays, on a CPU by numpy in a view of the array and by the
+    kernel it uses elsewhere alike (and on a CPU of scalar arrays too)."""
+    import taichi as ti
+    from taichi_vp import backend
+    for make in (lambda: ti.ndarray(ti.f64, (4, 5, 6)),
+                 lambda: ti.Vector.ndarray(3, ti.f64, (50,)),
+                 lambda: ti.Vector.ndarray(6, ti.f64, (3, 4, 5))):
+        a = make()
+        x = rng.normal(size=a.to_numpy().shape)
+        flat = x.reshape(-1)
+        bad = rng.choice(flat.size, 7, replace=False)
+        flat[bad[:3]] = np.nan
+        flat[bad[3:5]] = np.inf
+        flat[bad[5:]] = -np.inf
+        a.from_numpy(x)
+        assert red.count_nonfinite(a) == 7
+        if hasattr(a, "n"):
+            with monkeypatch.context() as m:
+                m.setattr(backend, "host_view", lambda arr: None)
+                assert red.count_nonfinite(a) == 7
+        a.fill(1.0)
+        assert red.count_nonfinite(a) == 0
+
+
 def test_zero_clears_every_kind_of_array(rng):
     """reductions.zero clears 3-D and 4-D arrays of scalars and vectors, every element
     (the last row and column included), and nothing else."""
