@@ -488,18 +488,20 @@ def _divergence_at(sig: ti.template(), ws: ti.template(), I):
 def velocity_from_divergence(bt: ti.types.ndarray(), ustar: ti.types.ndarray(),
                              wf: ti.types.ndarray(), fok: ti.types.ndarray(),
                              us: ti.types.ndarray(), out: ti.types.ndarray(), scale: float,
-                             keep_air: ti.template()):
+                             keep_air: ti.i32):
     """On active faces out = ustar - scale * bt / W_f (scale = dt / rho); on the other faces
     a strain stencil reads (solid faces: box walls, obstacles) their prescribed velocity us
-    (0 on box walls); on the rest ustar if keep_air else 0."""
+    (0 on box walls); on the rest ustar if keep_air else 0. (keep_air is read at run time:
+    one kernel to build for both uses.)"""
     for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
         out[I] = velocity_at(bt, ustar, wf, fok, us, I, scale, keep_air)
 
 
 @ti.func
 def velocity_at(bt: ti.template(), ustar: ti.template(), wf: ti.template(),
-                fok: ti.template(), us: ti.template(), I, scale, keep_air: ti.template()):
-    """:func:`velocity_from_divergence` at storage index I."""
+                fok: ti.template(), us: ti.template(), I, scale, keep_air):
+    """:func:`velocity_from_divergence` at storage index I (keep_air known when the kernel
+    is built, or at run time)."""
     r = ti.Vector([0.0, 0.0, 0.0])
     for c in ti.static(range(3)):
         w = wf[I][c]
@@ -507,7 +509,7 @@ def velocity_at(bt: ti.template(), ustar: ti.template(), wf: ti.template(),
             r[c] = ustar[I][c] - scale * bt[I][c] / w
         elif fok[I][c] != 0.0:
             r[c] = us[I][c]
-        elif ti.static(keep_air):
+        elif keep_air:
             r[c] = ustar[I][c]
     return r
 
