@@ -181,14 +181,14 @@ class FrameWriter:
         self.flush()
         if self.beside:
             try:
-                data = pickle.dumps(frame, protocol=pickle.HIGHEST_PROTOCOL)
+                data = _pack(frame)
             except Exception:            # noqa: BLE001 (something of the row's: write here)
                 data = None
             if data is not None:
                 try:
                     if self._proc is None:
                         self._proc = _worker()
-                    seq = self._proc.send(data)
+                    seq = self._proc.send(*data)
                     self._sent = (seq, frame)
                     return
                 except _WriterGone as gone:
@@ -292,13 +292,41 @@ class _Answer:
 
 
 _EOF = object()                          # what a reader gets at the end of its stream
-_HEAD = struct.Struct("<QQ")             # (sequence number, length) before each message
+# before each message: (sequence number, length of its pickle, number of buffers), then
+# each buffer's length
+_HEAD = struct.Struct("<QQQ")
 
 
-def _send(stream, seq: int, data: bytes) -> None:
-    stream.write(_HEAD.pack(seq, len(data)))
+def _pack(obj) -> tuple:
+    """(pickle, buffers) of obj: pickle protocol 5 with numpy's arrays out of band, so a
+    frame's few megabytes of arrays are written to the pipe from where they are instead of
+    being copied into one pickle first (about 5 ms a frame of the paper's slump, in the
+    run's thread)."""
+    buffers = []
+    data = pickle.dumps(obj, protocol=5, buffer_callback=buffers.append)
+    return data, [b.raw() for b in buffers]
+
+
+def _send(stream, seq: int, data: bytes, buffers=()) -> None:
+    stream.write(_HEAD.pack(seq, len(data), len(buffers)))
+    if buffers:
+        stream.write(struct.pack(f"<{len(buffers)}Q", *(b.nbytes for b in buffers)))
     stream.write(data)
+    for b in buffers:
+        stream.write(b)
     stream.flush()
+
+
+def _read_exactly(stream, n: int):
+    """n bytes of stream into a new bytearray, or None if it ends first."""
+    buf = bytearray(n)
+    view, got = memoryview(buf), 0
+    while got < n:
+        k = stream.readinto(view[got:])
+        if not k:
+            return None
+        got += k
+    return buf
 
 
 def _reader(stream, into: queue.Queue) -> None:
@@ -307,15 +335,19 @@ def _reader(stream, into: queue.Queue) -> None:
     (also if the stream breaks)."""
     try:
         while True:
-            head = stream.read(_HEAD.size)
-            if len(head) < _HEAD.size:
+            head = _read_exactly(stream, _HEAD.size)
+            if head is None:
                 break
-            seq, n = _HEAD.unpack(head)
-            data = stream.read(n)
-            if len(data) < n:
+            seq, n, k = _HEAD.unpack(head)
+            sizes = _read_exactly(stream, 8 * k) if k else b""
+            if sizes is None:
+                break
+            data = _read_exactly(stream, n)
+            buffers = [_read_exactly(stream, m) for m in struct.unpack(f"<{k}Q", sizes)]
+            if data is None or any(b is None for b in buffers):
                 break
             try:
-                obj = pickle.loads(data)
+                obj = pickle.loads(data, buffers=buffers)
             except Exception as err:     # noqa: BLE001 (a message that cannot be read)
                 obj = _Unreadable(err)
             into.put((seq, obj))
@@ -366,10 +398,10 @@ class _Process:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def send(self, data: bytes) -> int:
+    def send(self, data: bytes, buffers=()) -> int:
         self.seq += 1
         try:
-            _send(self.proc.stdin, self.seq, data)
+            _send(self.proc.stdin, self.seq, data, buffers)
         except (OSError, ValueError) as err:          # (BrokenPipeError; a closed pipe)
             raise _WriterGone(self._last_words(f"cannot send a frame: {err}")) from None
         return self.seq

@@ -200,3 +200,43 @@ def test_ctrl_c_while_the_writer_is_busy_lets_the_frame_on_its_way_finish(tmp_pa
     assert (out / "frames" / "fields_0001.vtu").exists()
     assert not (out / "frames" / "fields_0002.vtu").exists()
     assert frames._PROCESS is not None and frames._PROCESS.alive()     # not stopped
+
+
+def test_messages_carry_their_arrays_out_of_band():
+    """A message to or from the writer process (frames._pack, _send, _reader) carries a
+    frame's contiguous numpy arrays as buffers of their own after the pickle, not copied
+    into it, and arrives whole: contiguous and strided arrays, scalars and nested
+    containers, several messages in turn, then the end of the stream."""
+    import queue
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(1000, 3))
+    msgs = [{"x": x, "v": rng.normal(size=(7, 5, 3)), "every_other": x[::2],
+             "n": 3, "rows": [np.arange(5), ("a", 2.5)]},
+            ("hello", "here"), {"empty": np.zeros((0, 3)), "i": np.arange(6, dtype=np.int32)}]
+    packed = [frames._pack(m) for m in msgs]
+    data, buffers = packed[0]
+    # (x and v out of band; the strided half of x, 12 kB, in the pickle)
+    assert len(buffers) >= 2 and len(data) < 0.6 * x.nbytes
+    r, w = os.pipe()
+    got = queue.Queue()
+    with os.fdopen(r, "rb") as rs, os.fdopen(w, "wb") as ws:
+        t = threading.Thread(target=frames._reader, args=(rs, got), daemon=True)
+        t.start()
+        for seq, (d, b) in enumerate(packed, 1):
+            frames._send(ws, seq, d, b)
+        ws.close()
+        t.join(10)
+    for seq, m in enumerate(msgs, 1):
+        s, obj = got.get(timeout=1)
+        assert s == seq
+        if isinstance(m, dict):
+            assert obj.keys() == m.keys()
+            for k in m:
+                if isinstance(m[k], np.ndarray):
+                    assert np.array_equal(obj[k], m[k]) and obj[k].dtype == m[k].dtype
+            if "rows" in m:
+                assert np.array_equal(obj["rows"][0], m["rows"][0])
+                assert obj["rows"][1] == m["rows"][1] and obj["n"] == 3
+        else:
+            assert obj == m
+    assert got.get(timeout=1) is frames._EOF
