@@ -92,14 +92,15 @@ def test_reductions_are_deterministic(rng):
     assert np.isclose(vals.pop(), (a.to_numpy() ** 2).sum(), rtol=1e-12)
 
 
-def test_listed_and_row_sums_add_in_the_order_written(rng):
+def test_listed_and_row_sums_add_in_the_order_written(rng, monkeypatch):
     """On a CPU a listed sum (reductions.sum_listed: blocks of CHUNK, then the block sums)
     and a sum of row sums (sum_rows: each row, then the rows' sums) add in index order, one
     addition at a time, as written:
     bit for bit the sums that Python's float additions give in that order, over values
     spread across twelve decades (a sum the compiler vectorises adds in another order and
     rounds differently). The block sums are left in part2, and a CG worker's range of
-    blocks (chunk_sums) gives the same block sums."""
+    blocks (chunk_sums) gives the same block sums; built the GPU way (blocks in parallel),
+    the same sums to round-off."""
     import taichi as ti
     CH = red.CHUNK
 
@@ -133,6 +134,7 @@ def test_listed_and_row_sums_add_in_the_order_written(rng):
         want = 0.0
         for s in want_blocks:
             want += s
+        want_all = want
         assert listed(part, part2, n) == want, n
         nb = len(want_blocks)
         assert list(part2.to_numpy()[:nb]) == want_blocks, n
@@ -145,6 +147,20 @@ def test_listed_and_row_sums_add_in_the_order_written(rng):
         for s in want_blocks[lo:]:
             tail += s
         assert got == tail, n
+    # the GPU way (blocks in parallel, a thread a block), built here by telling the
+    # reductions that small loops are parallel: the same blocks, the same sum to round-off
+    from taichi_vp import backend
+    with monkeypatch.context() as m:
+        m.setattr(backend, "small_loops_serial", lambda serial=False: bool(serial))
+
+        @ti.kernel
+        def listed_gpu_way(part: ti.types.ndarray(), part2: ti.types.ndarray(),
+                           n: ti.i32) -> float:
+            return red.sum_listed(part, part2, n, False)
+
+        part2.fill(0.0)
+        assert listed_gpu_way(part, part2, n) == pytest.approx(want_all, rel=1e-12)
+        assert np.allclose(part2.to_numpy()[:nb], want_blocks, rtol=1e-12, atol=0.0)
     r = rng.normal(size=(7, 9)) * 10.0 ** rng.uniform(-6, 6, (7, 9))
     rows = ti.ndarray(ti.f64, r.shape)
     rows.from_numpy(r)
