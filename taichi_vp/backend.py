@@ -138,8 +138,8 @@ def _sources_read_once() -> None:
 def host_view(a):
     """A numpy view of a Taichi ndarray's memory on a CPU (where it is the host's), or None
     (another device, a type numpy has no view for, an empty or padded array). Valid while
-    the ndarray lives; read it after the kernels that write it (a CPU launch returns when
-    its kernel is done), and keep no copy of it past the ndarray."""
+    the ndarray lives (keep the view no longer than the ndarray); read it after the kernels
+    that write it (a CPU launch returns when its kernel is done)."""
     import ctypes
 
     import numpy as np
@@ -166,12 +166,12 @@ def host_view(a):
 def _host_copies() -> None:
     """On a CPU, Taichi 1.7 copies an ndarray to and from numpy (``to_numpy``,
     ``from_numpy``, ``copy_from``, and ``fill`` of f64 or vector arrays) by kernels of its
-    own, one for each kind of array: each more code to generate at every start (seven in
-    the paper's slump: about 0.2 s of it) and a launch per copy. A CPU ndarray's memory is
-    the host's, so here those copies go through a numpy view of it (:func:`host_view`):
-    the same values, the same checks of the argument, a fresh array from ``to_numpy``.
-    On another device, and for what has no view, Taichi's own. Only for Taichi 1.7 (its
-    methods' names and meaning); a no-op otherwise, and installed once."""
+    own, one for each kind of array: each more code to generate at every start (ten
+    instances in the paper's slump: about 0.2 s of it) and a launch per copy. A CPU
+    ndarray's memory is the host's, so here those copies go through a numpy view of it
+    (:func:`host_view`): the same values, the same checks of the argument, a fresh array
+    from ``to_numpy``. On another device, and for what has no view, Taichi's own. Only for
+    Taichi 1.7 (its methods' names and meaning); a no-op otherwise, and installed once."""
     try:
         from taichi.lang import impl
         from taichi.lang._ndarray import Ndarray
