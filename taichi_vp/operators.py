@@ -378,13 +378,12 @@ def hess_chunk_stages(periodic: bool) -> int:
 
 
 @ti.func
-def _plane_chunk(c, workers, a: ti.template(), walls, d, point: ti.template()):
+def _plane_chunk(c, workers, a: ti.template(), walls, d: ti.template(),
+                 point: ti.template()):
     """point(a, walls, d, p, q) over chunk c of ``workers`` of a's plane across axis d
-    (split over the plane's first axis): a ghost fill or fold by a worker. d is a run-time
-    index (as in :func:`_ghost_planes` on a CPU): one copy of point's code for the three
-    axes."""
-    p0, p1 = workers_split(c, workers, ti.select(d == 0, a.shape[1], a.shape[0]))
-    for p, q in ti.ndrange((p0, p1), ti.select(d == 2, a.shape[1], a.shape[2])):
+    (split over the plane's first axis): a ghost fill or fold by a worker."""
+    p0, p1 = workers_split(c, workers, a.shape[_OTHER[d][0]])
+    for p, q in ti.ndrange((p0, p1), a.shape[_OTHER[d][1]]):
         point(a, walls, d, p, q)
 
 
@@ -404,24 +403,28 @@ def hessian_chunk(st, c, workers, act: ti.template(), n, x: ti.template(),
     if ti.static(periodic):
         st0 = st - 3
         if st0 < 0:
-            _plane_chunk(c, workers, x, walls, st0 + 3, fill_stress_ghost_at)
+            for d in ti.static(range(3)):
+                if st0 == d - 3:
+                    _plane_chunk(c, workers, x, walls, d, fill_stress_ghost_at)
     if st0 == 0:
         b0, b1 = listed_blocks(c, workers, n)
         for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
             I = act[k]
             tv[I] = _divergence_at(x, ws, I) * inv_h
             _gamma_at(sig, x, coef, I)
-    if 1 <= st0 <= 3:           # (axes 2, 1, 0)
-        _plane_chunk(c, workers, tv, walls, 3 - st0, fold_face_ghost_at)
+    for j, d in ti.static(enumerate((2, 1, 0))):
+        if st0 == 1 + j:
+            _plane_chunk(c, workers, tv, walls, d, fold_face_ghost_at)
     if st0 == 4:
         b0, b1 = listed_blocks(c, workers, n)
         for k in range(b0 * CHUNK, ti.min(n, b1 * CHUNK)):
             I = act[k]
             tv2[I] = _scaled_at(tv, wf, I, sdt)
-    if 5 <= st0 <= 7:           # (axes 0, 1, 2)
-        _plane_chunk(c, workers, tv2, walls, st0 - 5, fill_face_ghost_at)
-        if ti.static(periodic):
-            _plane_chunk(c, workers, coef, walls, st0 - 5, fill_cell_ghost_at)
+    for d in ti.static(range(3)):
+        if st0 == 5 + d:
+            _plane_chunk(c, workers, tv2, walls, d, fill_face_ghost_at)
+            if ti.static(periodic):
+                _plane_chunk(c, workers, coef, walls, d, fill_cell_ghost_at)
     if st0 == 8:
         b0, b1 = listed_blocks(c, workers, n)
         for b in range(b0, b1):
