@@ -114,7 +114,9 @@ def listed_blocks(c, workers, n):
 
 @ti.func
 def sum_blocks(part2: ti.template(), n):
-    """The sum of the block sums part2[0 .. ceil(n / CHUNK)), in order (as sum_listed)."""
+    """The sum of the block sums part2[0 .. ceil(n / CHUNK)), a plain loop in block order
+    (LLVM may vectorise it, which regroups the additions: the same every run, but not
+    always the rounding of reductions.chunk_sums, whose total adds one block at a time)."""
     total = part2[0] * 0.0
     for c in range((n + CHUNK - 1) // CHUNK):
         total += part2[c]
