@@ -11,6 +11,9 @@ one also exposes ``diagonal`` (the array of P^-1), which the CG kernel applies i
   complement of, with a face multigrid on its velocity block; it brings its own Krylov
   method (flexible GMRES on stresses and velocities, ``solve``), which the Newton driver
   calls in place of CG (:mod:`taichi_vp.saddle`). Walls only.
+* ``saddle-patches``: the same with the stress solves by cell patches (additive Schwarz,
+  :mod:`taichi_vp.stress_patches`), which keep the normal-shear coupling of a yielded
+  fluid, and three V-cycles a velocity solve; its count grows least with the grid.
 * ``multigrid``: a block preconditioner. The mean normal stress of each cell (the pressure
   direction, ``E q = q (1, 1, 1)/sqrt 3``) gets one geometric multigrid V-cycle on the
   pressure block ``A_p = E^T Hess Phi E = E^T dt B M^-1 B^T E``: the potential has no
@@ -403,7 +406,13 @@ def _saddle(grid):
     return Saddle(grid)
 
 
-PRECONDITIONERS = {"jacobi": Jacobi, "multigrid": Multigrid, "saddle": _saddle}
+def _saddle_patches(grid):
+    from .saddle import Saddle
+    return Saddle(grid, ct="patches")
+
+
+PRECONDITIONERS = {"jacobi": Jacobi, "multigrid": Multigrid, "saddle": _saddle,
+                   "saddle-patches": _saddle_patches}
 
 
 def make(name: str, solver):

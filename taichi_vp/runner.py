@@ -360,7 +360,8 @@ def scene_parser(description: str, default_res: int, default_t_end: float,
     p.add_argument("--preconditioner", choices=tuple(sorted(PRECONDITIONERS)),
                    default="jacobi",
                    help="of the stress solve's Newton steps (saddle: GMRES on stresses and "
-                        "velocities with a face multigrid; walls only; "
+                        "velocities with a face multigrid; saddle-patches: the same with "
+                        "the stress patches' Ct; walls only; "
                         "docs/performance.md measures where each is faster)")
     p.add_argument("--phi-rule", choices=PHI_RULES, default="averaged",
                    help="surface from the particles (nearest: the paper's rule)")

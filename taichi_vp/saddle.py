@@ -40,8 +40,11 @@ from .face_operator import DIAG, ROW, FaceOperator, ct_times
 from .face_vcycle import FaceMultigrid, level_product
 from .precond import Jacobi
 from .reductions import sum_listed
+from . import stress_patches as sp
 
 COLUMNS = 9        # a listed index's compact entries: six stresses, three faces
+# the stress solves' Ct^-1 (Saddle's ct) and the V-cycles a velocity solve gets by default
+CT_KINDS = {"block": 1, "patches": 3}
 
 
 class Saddle:
@@ -51,8 +54,15 @@ class Saddle:
 
     k, radial: Ct's pressure curvature (a number, or "auto": from the viscous number at
     each setup, :func:`taichi_vp.face_operator.auto_k`) and radial share (FaceOperator);
-    nu, coarse_nu, coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per velocity
-    solve (each on the last one's residual); restart: GMRES iterations between restarts;
+    ct: the stress solves' ``Ct^-1``, ``"block"`` (each cell's normal block and each edge
+    alone, the face operator's own) or ``"patches"`` (additive Schwarz over each cell's
+    fifteen stresses, :mod:`taichi_vp.stress_patches`: it keeps the normal-shear coupling
+    the block one leaves out, and the later V-cycles of a velocity solve then work on the
+    residual of its own face operator, matrix-free; the V-cycle itself stays the block
+    one's); nu, coarse_nu, coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per
+    velocity solve (each on the last one's residual; default 1 with the block Ct, 3 with
+    the patches, the counts measured in docs/performance.md); restart: GMRES iterations
+    between restarts;
     cg_first: Jacobi CG iterations tried first (0: none). A Newton system that CG solves
     within them costs no hierarchy; one it does not goes on by GMRES from CG's residual
     (the hierarchy is built only then), so an easy direction costs what Jacobi's does and a
@@ -63,11 +73,15 @@ class Saddle:
 
     def __init__(self, grid, k: "float | str" = "auto", radial: float = 1.0, nu: int = 2,
                  coarse_nu: "int | None" = 1, coarsest: int = 400, restart: int = 40,
-                 cg_first: int = 100, cycles: int = 1):
+                 cg_first: int = 100, cycles: "int | None" = None, ct: str = "block"):
         if any(grid.walls.periodic(d) for d in range(3)):
             raise ValueError(
                 "the saddle preconditioner needs walls on every axis (its face multigrid "
                 "does not wrap around a periodic axis); use preconditioner='jacobi'")
+        if ct not in CT_KINDS:
+            raise ValueError(f"ct must be one of {', '.join(CT_KINDS)}, got {ct!r}")
+        if cycles is None:
+            cycles = CT_KINDS[ct]
         if int(restart) != restart or restart < 1:
             raise ValueError(f"restart must be a whole number >= 1, got {restart!r}")
         if int(cycles) != cycles or cycles < 1:
@@ -78,10 +92,13 @@ class Saddle:
         self.restart = int(restart)
         self.cg_first = int(cg_first)
         self.cycles = int(cycles)
+        self.ct = ct
         self.diagonal = None
         self.jacobi = Jacobi(grid)
         self.face = FaceOperator(grid, k, radial)
         self.mg = FaceMultigrid(grid, nu, coarsest, coarse_nu=coarse_nu)
+        self.patches = sp.StressPatches(grid) if ct == "patches" else None
+        self._no_i32 = ti.ndarray(ti.i32, 1)     # (the kernels' patch arrays, unused)
         R, S = grid.real, grid.storage
         v6 = lambda: ti.Vector.ndarray(6, R, S)  # noqa: E731
         v3 = lambda: ti.Vector.ndarray(3, R, S)  # noqa: E731
@@ -108,12 +125,26 @@ class Saddle:
         """The Jacobi diagonal (the hierarchy is built in :meth:`solve`, when GMRES runs)."""
         self.jacobi.setup(solver)
 
+    def _patch_args(self):
+        """The patch arrays the two halves take (placeholders with the block Ct)."""
+        if self.patches is None:
+            return self.face.ct, self._no_i32, self.face.ct, self.face.ct
+        return self.patches.args()
+
     def _velocity_solve(self, solver, serial) -> None:
         """z_u = approximately A^-1 b_u: ``cycles`` V-cycles (each on the last one's
-        residual)."""
+        residual: of the face operator, or with the patches of
+        ``M/dt + B^T Ct^-1 B`` with their Ct^-1)."""
         self.mg.vcycle(self.b_u, self.z_u)
+        g = self.grid
         for _ in range(self.cycles - 1):
-            level_product(self.mg.levels[0], self.z_u, self.e_r, serial, self.b_u)
+            if self.patches is None:
+                level_product(self.mg.levels[0], self.z_u, self.e_r, serial, self.b_u)
+            else:
+                sp.patch_face_residual(solver.act, int(solver.n_act), self.face.slot,
+                                       self.z_u, self.b_u, g.w_stress, g.w_face,
+                                       *self.patches.args(), self.t_s, self.z_s, self.e_r,
+                                       g.walls_vec, 1.0 / g.h, 1.0 / self.sdt, serial)
             self.mg.vcycle(self.e_r, self.e_x)
             _add_faces(solver.act, int(solver.n_act), self.e_x, self.z_u)
 
@@ -122,6 +153,8 @@ class Saddle:
         coefficients (after :meth:`prepare`)."""
         self.face.setup(solver, self.sdt)
         self.mg.setup(solver, self.face)
+        if self.patches is not None:
+            self.patches.setup(solver, self.face.slot, self.face.k_used)
         self.setups += 1
 
     def apply(self, r, z) -> None:
@@ -188,14 +221,18 @@ class Saddle:
         inv_h = 1.0 / g.h
         ws, wf, walls = g.w_stress, g.w_face, g.walls_vec
         v = np.ascontiguousarray(v, g.np_real).reshape(n, COLUMNS)
+        fac, pat, wt, y = self._patch_args()
+        patches = self.patches is not None
+        slot = self.face.slot
         _first_half(solver.act, n, v, self.r_s,
-                    self.r_u, self.face.ct, self.t_s, ws, wf, self.b_u, walls, inv_h, serial)
+                    self.r_u, self.face.ct, self.t_s, ws, wf, self.b_u, walls, inv_h, slot,
+                    fac, pat, wt, y, serial, patches)
         self._velocity_solve(solver, serial)
         z, kz = (np.empty((n, COLUMNS), g.np_real) for _ in range(2))
         _second_half(solver.act, n, self.z_u, self.r_s, self.face.ct, self.jacobi.diagonal,
                      solver.coef, ws, wf, solver.sigma, solver.diag_b, self.z_s, self.k_s,
                      self.k_u, self.b_u, z, kz, walls, inv_h, sdt, solver.options.proximal,
-                     serial)
+                     slot, fac, pat, wt, y, serial, patches)
         return z.ravel(), kz.ravel()
 
 
@@ -282,9 +319,12 @@ def _first_half(act: ti.types.ndarray(), n: ti.i32, v: ti.types.ndarray(),
                 r_s: ti.types.ndarray(), r_u: ti.types.ndarray(), ct: ti.types.ndarray(),
                 t_s: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.types.ndarray(),
                 b_u: ti.types.ndarray(), walls: ops.walls_t, inv_h: float,
-                serial: ti.template()):
+                slot: ti.types.ndarray(), fac: ti.types.ndarray(), pat: ti.types.ndarray(),
+                wt: ti.types.ndarray(), y: ti.types.ndarray(), serial: ti.template(),
+                patches: ti.template()):
     """(r_s, r_u) = v; b_u = B^T Ct^-1 r_s - r_u on the active faces (the V-cycle's
-    right-hand side)."""
+    right-hand side); Ct^-1 the block one, or with ``patches`` the patches' (slot, fac,
+    pat, y: :mod:`taichi_vp.stress_patches`)."""
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
@@ -292,9 +332,16 @@ def _first_half(act: ti.types.ndarray(), n: ti.i32, v: ti.types.ndarray(),
             r_s[I][c] = v[q, c]
         for c in ti.static(range(3)):
             r_u[I][c] = v[q, 6 + c]
-    ti.loop_config(serialize=serial)
-    for q in range(n):
-        t_s[act[q]] = ct_times(ct, r_s, ws, q, act[q])
+    if ti.static(patches):
+        sp.patch_solve_stage(act, n, slot, r_s, ws, fac, pat, wt, y, serial)
+        ti.loop_config(serialize=serial)
+        for q in range(n):
+            t, _c = sp.patch_gather_at(slot, ws, pat, y, q, act[q])
+            t_s[act[q]] = t
+    else:
+        ti.loop_config(serialize=serial)
+        for q in range(n):
+            t_s[act[q]] = ct_times(ct, r_s, ws, q, act[q])
     ops.divergence_listed_stages(act, n, t_s, ws, b_u, walls, inv_h, serial)
     ti.loop_config(serialize=serial)
     for q in range(n):
@@ -314,8 +361,11 @@ def _second_half(act: ti.types.ndarray(), n: ti.i32, z_u: ti.types.ndarray(),
                  z_s: ti.types.ndarray(), k_s: ti.types.ndarray(), k_u: ti.types.ndarray(),
                  q_u: ti.types.ndarray(), z: ti.types.ndarray(), kz: ti.types.ndarray(),
                  walls: ops.walls_t, inv_h: float, sdt: float, eps: float,
-                 serial: ti.template()):
-    """z_s = Ct^-1 (r_s - B z_u) (Jacobi where Ct has no inverse), then
+                 slot: ti.types.ndarray(), fac: ti.types.ndarray(), pat: ti.types.ndarray(),
+                 wt: ti.types.ndarray(), y: ti.types.ndarray(), serial: ti.template(),
+                 patches: ti.template()):
+    """z_s = Ct^-1 (r_s - B z_u) (Jacobi where Ct has no inverse; Ct^-1 as in
+    _first_half), then
     (k_s, k_u) = K (z_s, z_u), and both gathered into the compact z and kz."""
     ops.fill_face_ghosts_f(z_u, walls, serial)
     ti.loop_config(serialize=serial)
@@ -323,17 +373,28 @@ def _second_half(act: ti.types.ndarray(), n: ti.i32, z_u: ti.types.ndarray(),
         I = act[q]
         k_s[I] = r_s[I] - ops._strain_potential_at(z_u, r_s, r_s, r_s, ws, r_s, I, inv_h,
                                                    0.0, ops.MODE_STRAIN)
-    ti.loop_config(serialize=serial)
-    for q in range(n):
-        I = act[q]
-        y = ct_times(ct, k_s, ws, q, I)
-        if ws[I][0] > 0.0 and coef[I][3] <= 0.0:      # a listed cell without curvature
-            for c in ti.static(range(3)):
-                y[c] = pinv[I][c] * r_s[I][c]
-        for c in ti.static(range(3, 6)):               # an edge without curvature
-            if ws[I][c] > 0.0 and ct[q, 6 + c - 3] == 0.0:
-                y[c] = pinv[I][c] * r_s[I][c]
-        z_s[I] = y
+    if ti.static(patches):
+        sp.patch_solve_stage(act, n, slot, k_s, ws, fac, pat, wt, y, serial)
+        ti.loop_config(serialize=serial)
+        for q in range(n):
+            I = act[q]
+            t, cov = sp.patch_gather_at(slot, ws, pat, y, q, I)
+            for c in ti.static(range(6)):               # an unknown no patch holds
+                if ws[I][c] > 0.0 and cov[c] == 0:
+                    t[c] = pinv[I][c] * r_s[I][c]
+            z_s[I] = t
+    else:
+        ti.loop_config(serialize=serial)
+        for q in range(n):
+            I = act[q]
+            t = ct_times(ct, k_s, ws, q, I)
+            if ws[I][0] > 0.0 and coef[I][3] <= 0.0:      # a listed cell without curvature
+                for c in ti.static(range(3)):
+                    t[c] = pinv[I][c] * r_s[I][c]
+            for c in ti.static(range(3, 6)):               # an edge without curvature
+                if ws[I][c] > 0.0 and ct[q, 6 + c - 3] == 0.0:
+                    t[c] = pinv[I][c] * r_s[I][c]
+            z_s[I] = t
     _k_stages(act, n, z_s, z_u, sig, coef, ws, wf, diag_b, q_u, k_s, k_u, walls, inv_h, sdt,
               eps, serial, False)
     ti.loop_config(serialize=serial)

@@ -6,10 +6,16 @@ factorization solves its velocity row exactly when the V-cycle is exact; the GMR
 direction meets the residual the Newton driver asks and is CG's direction; a whole solve
 reaches the same stresses as Jacobi CG in fewer Krylov iterations; Ct's pressure
 curvature follows the viscous number, and at a low one that saves iterations; bad input is
-refused."""
+refused. With the stress patches (``ct="patches"``): their Ct^-1 is the additive Schwarz
+sum of the probed curvature's patches, their later V-cycles solve their own face operator,
+and a direction with them meets the same residual."""
+
+import os
+import sys
 
 import numpy as np
 import pytest
+import taichi as ti
 
 import taichi_vp as vp
 from taichi_vp import face_operator as fo
@@ -18,8 +24,13 @@ from taichi_vp.saddle import Saddle
 from taichi_vp.stress_solve import SolverOptions
 
 from taichi_vp import precond as pc
+from taichi_vp import operators as ops
+from taichi_vp import stress_patches as sp
 
 from helpers import random_faces
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "tools"))
+import probe_woodbury_slump as probe  # noqa: E402
 
 DT = 0.05
 RHO = 1000.0
@@ -130,11 +141,11 @@ def test_block_factorization_solves_the_velocity_row(state):
     assert np.abs((row2 - r_u) * fmask).max() <= 1e-8 * scale
 
 
-def _direction(solver, sdt, atol, name):
+def _direction(solver, sdt, atol, name, **kw):
     """The Newton direction at the solver's state by preconditioner ``name`` (the saddle
-    one without CG first)."""
+    one without CG first, options kw)."""
     solver.precond = pc.make(name, solver) if name == "jacobi" else \
-        Saddle(solver.grid, cg_first=0)
+        Saddle(solver.grid, cg_first=0, **kw)
     solver.precond.prepare(solver, sdt)
     solver.dirn.fill(0)
     its, ok = solver._newton_direction(sdt, 1.0 / solver.grid.h, atol, 5000)
@@ -160,6 +171,152 @@ def test_gmres_direction_meets_the_newton_residual_and_is_cgs(state):
     solver.hessian_product(_stress_in(solver, d_l), out, sdt)
     assert np.linalg.norm((out.to_numpy() + grad)[smask]) <= 0.3 * gnorm
     solver.precond = pc.make("jacobi", solver)
+
+
+def _curvature(grid, solver, sdt):
+    """C = H - B D B^T (the potential's curvature, no proximal term) as a function on
+    stress arrays, by the solver's kernels."""
+    smask = grid.w_stress.to_numpy() > 0
+    wf = grid.w_face.to_numpy()
+    fmask = wf > 0
+    d = np.where(fmask, sdt / np.where(fmask, wf, 1.0), 0.0)
+
+    def C(x):
+        solver.hessian_product(_stress_in(solver, x), solver.cg.hp, sdt, eps=0.0)
+        hx = solver.cg.hp.to_numpy() * smask
+        solver.tv2.from_numpy(d * _divergence(grid, solver, x))
+        return hx - _strain(grid, solver, solver.tv2) * smask
+    return C
+
+
+def _strain(grid, solver, faces):
+    """B u for a face array (its ghosts filled first), as numpy."""
+    ops.fill_face_ghosts(faces, grid.walls_vec)
+    ops.strain_plus_potential(faces, solver.sigma, solver.sigma, solver.coef, grid.w_stress,
+                              solver.diag_b, solver.cg.z, 1.0 / grid.h, 0.0, ops.MODE_STRAIN)
+    return solver.cg.z.to_numpy()
+
+
+def _cover(grid):
+    """An i32 stress array (which unknowns a patch holds)."""
+    return ti.Vector.ndarray(6, ti.i32, grid.storage)
+
+
+def test_stress_patches_are_the_additive_schwarz_of_the_probed_curvature(state):
+    """The patches' Ct^-1 is ``sum_c R_c^T D M_c^-1 D R_c`` with M_c C's entries on each
+    patch as probing the solver's own product finds them (plus the pressure curvature),
+    and it holds the coupling the block Ct leaves out: the two differ."""
+    grid, solver, pre, sdt, rng = state
+    ws = grid.w_stress.to_numpy()
+    smask = ws > 0
+    coef = solver.coef.to_numpy()
+    assert np.abs(coef[..., 1]).max() > 0          # a yielded fluid: c1 couples a patch
+    cell = smask[..., 0] & (coef[..., 3] > 0.0)
+    k = pre.face.k_used
+    ref = probe.ct_schwarz(_curvature(grid, solver, sdt), smask, cell, k * coef[..., 3],
+                           weighted="count")
+    patches = sp.StressPatches(grid)
+    patches.setup(solver, pre.face.slot, k)
+    assert patches.patches == int(cell.sum()) > 0
+    x, _ = _unknown_stress(grid, rng)
+    out, cov = solver.cg.hp, _cover(grid)
+    xa = solver.cg.r
+    xa.from_numpy(x)
+    out.fill(0)
+    patches.apply(solver, pre.face.slot, xa, out, cov)
+    got, want = out.to_numpy() * smask, ref(x)
+    assert np.abs(want).max() > 0
+    assert np.abs(got - want).max() <= 1e-10 * np.abs(want).max()
+    # every unknown of a patch cell, or on an edge of one, is held
+    held = cov.to_numpy().astype(bool)
+    assert held[cell][:, :3].all() and not held[smask[..., 0] & ~cell][:, :3].any()
+    # against the block Ct: the same normal blocks' scale, but not the same inverse
+    solver.cg.z.fill(0)
+    pre.face.apply_ct_inverse(solver, xa, solver.cg.z)
+    block = solver.cg.z.to_numpy() * smask
+    assert 1e-3 * np.abs(want).max() < np.abs(block - want).max() < np.abs(want).max()
+
+
+def test_stress_patches_are_the_block_ct_without_coupling():
+    """A Newtonian fluid's C has no normal-shear coupling (c1 = 0): there the patches'
+    Ct^-1, with each edge weighted by the patches that hold it, is the block Ct^-1."""
+    grid = _block_grid(np.random.default_rng(5))
+    solver = vp.StressSolver(grid, vp.newtonian(200.0), RHO, SolverOptions(tol=1e-2))
+    assert _gravity_step(grid, solver).converged
+    sdt = DT / RHO
+    pre = Saddle(grid, cg_first=0, ct="patches")
+    pre.prepare(solver, sdt)
+    pre.build(solver)
+    assert np.abs(solver.coef.to_numpy()[..., 1]).max() == 0.0
+    smask = grid.w_stress.to_numpy() > 0
+    x = np.random.default_rng(4).standard_normal(smask.shape) * smask
+    solver.cg.r.from_numpy(x)
+    cov = _cover(grid)
+    solver.cg.hp.fill(0)
+    pre.patches.apply(solver, pre.face.slot, solver.cg.r, solver.cg.hp, cov)
+    solver.cg.z.fill(0)
+    pre.face.apply_ct_inverse(solver, solver.cg.r, solver.cg.z)
+    held = cov.to_numpy().astype(bool) & smask
+    got, block = solver.cg.hp.to_numpy(), solver.cg.z.to_numpy()
+    assert held[..., :3].any() and held[..., 3:].any()
+    assert np.abs(block[held]).max() > 0
+    assert np.abs((got - block)[held]).max() <= 1e-12 * np.abs(block[held]).max()
+
+
+def test_patches_direction_meets_the_newton_residual_and_is_cgs(state):
+    grid, solver, _, sdt, _ = state
+    grad = solver.grad.to_numpy()
+    smask = grid.w_stress.to_numpy() > 0
+    gnorm = float(np.linalg.norm(grad[smask]))
+    its_j, ok_j, d_j = _direction(solver, sdt, 1e-10 * gnorm, "jacobi")
+    its_p, ok_p, d_p = _direction(solver, sdt, 1e-10 * gnorm, "saddle", ct="patches")
+    assert ok_j and ok_p
+    assert solver.precond.cycles == 3 and solver.precond.patches.patches > 0
+    solver.hessian_product(_stress_in(solver, d_p), solver.cg.hp, sdt)
+    assert np.linalg.norm((solver.cg.hp.to_numpy() + grad)[smask]) <= 1e-10 * gnorm
+    assert np.abs(d_p - d_j).max() <= 1e-6 * np.abs(d_j).max()
+    assert its_p < its_j / 10, (its_p, its_j)
+    solver.precond = pc.make("jacobi", solver)
+
+
+def test_patch_cycles_solve_the_patches_face_operator(state):
+    """With the patches, each later V-cycle works on the residual of
+    ``A = M/dt + B^T Ct^-1 B`` with their Ct^-1 (the fused kernel is that product), and
+    the cycles shrink it."""
+    grid, solver, _, sdt, rng = state
+    wf = grid.w_face.to_numpy()
+    fmask = wf > 0
+    smask = grid.w_stress.to_numpy() > 0
+    b = rng.standard_normal(wf.shape) * fmask
+    res = []
+    for cycles in (1, 2, 3):
+        pre = Saddle(grid, coarsest=40, cg_first=0, ct="patches", cycles=cycles)
+        pre.prepare(solver, sdt)
+        pre.build(solver)
+        assert len(pre.mg.levels) >= 2
+        pre.b_u.from_numpy(b)
+        pre.z_u.fill(0)
+        pre._velocity_solve(solver, True)
+        z = pre.z_u.to_numpy() * fmask
+        # the residual by numpy around the kernels: b - (M/dt z + B^T Ct^-1 B z)
+        faces = solver.tv2
+        faces.from_numpy(z)
+        bz = _strain(grid, solver, faces) * smask
+        solver.cg.r.from_numpy(bz)
+        solver.cg.hp.fill(0)
+        pre.patches.apply(solver, pre.face.slot, solver.cg.r, solver.cg.hp, _cover(grid))
+        r = (b - (wf / sdt * z + _divergence(grid, solver, solver.cg.hp.to_numpy() * smask))) \
+            * fmask
+        res.append(float(np.linalg.norm(r)))
+        if cycles == 3:
+            sp.patch_face_residual(solver.act, int(solver.n_act), pre.face.slot, pre.z_u,
+                                   pre.b_u, grid.w_stress, grid.w_face, *pre.patches.args(),
+                                   pre.t_s, pre.z_s, pre.e_r, grid.walls_vec, 1.0 / grid.h,
+                                   1.0 / sdt, True)
+            fused = pre.e_r.to_numpy() * fmask
+            assert np.abs(fused - r).max() <= 1e-10 * np.abs(b).max()
+    assert res[2] < res[1] < res[0], res
+    assert res[2] < 0.5 * res[0], res
 
 
 def test_more_v_cycles_fewer_gmres_iterations(state):
@@ -212,6 +369,13 @@ def test_whole_solve_equals_jacobi_in_fewer_krylov_iterations():
     assert np.abs(a - b).max() <= 1e-4 * np.abs(a).max()
     assert info_s.cg_iterations < info_j.cg_iterations / 3, (info_s, info_j)
     assert ss.precond.setups == info_s.newton_iterations
+    # the stress patches: the same stresses
+    _, sp_ = _slump_solver("saddle")
+    sp_.precond = Saddle(grid, cg_first=0, ct="patches")
+    info_p = _gravity_step(grid, sp_)
+    assert info_p.converged
+    assert np.abs(a - sp_.sigma.to_numpy()).max() <= 1e-4 * np.abs(a).max()
+    assert info_p.cg_iterations < info_j.cg_iterations / 3, (info_p, info_j)
 
 
 def test_cg_first_is_jacobi_when_cg_suffices_and_gmres_finishes_when_not():
@@ -280,8 +444,13 @@ def test_bad_input_is_a_clear_error():
     walls = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip"))
     for bad in (dict(restart=0), dict(cg_first=-1), dict(restart=2.5), dict(cycles=0),
                 dict(k="automatic"), dict(k=-0.1), dict(k=True), dict(k=float("nan")),
-                dict(k=float("inf")), dict(k=None)):
+                dict(k=float("inf")), dict(k=None), dict(ct="schwarz"), dict(ct=None)):
         with pytest.raises(ValueError):
             Saddle(walls, **bad)
     with pytest.raises(ValueError, match="preconditioner"):
         SolverOptions(preconditioner="sadle")
+    grid, solver = _slump_solver("jacobi", tol=1e-2)
+    assert _gravity_step(grid, solver).converged
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="pressure curvature"):
+            sp.StressPatches(grid).setup(solver, solver.act, bad)

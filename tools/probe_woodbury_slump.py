@@ -210,7 +210,8 @@ def ct_schwarz(C, smask, cell, pen, weighted=False):
     array): ``sum over the cells with curvature of R_c^T D M_c^-1 D R_c``, M_c the
     restriction of C to a cell's patch (its three normal stresses and its twelve edges),
     the pressure curvature added to its normal block; ``weighted``: D = 1/2 on the edges
-    (each lies in up to four patches), else 1. C is probed (:func:`_stress_probes`).
+    (each lies in up to four patches), ``"count"``: 1/sqrt(the patches that hold the edge)
+    (taichi_vp.stress_patches' weights), else 1. C is probed (:func:`_stress_probes`).
     Returns the inverse as a function on stress arrays (0 on unknowns no patch holds)."""
     from taichi_vp.layout import CELL_EDGES
     resp = np.zeros((6, 3, 3, 3) + smask.shape)       # [component, colour] -> C of the probe
@@ -233,8 +234,18 @@ def ct_schwarz(C, smask, cell, pen, weighted=False):
     vm = valid[:, :, None] & valid[:, None, :]
     M = np.where(vm, M, 0.0) + np.where(~valid, 1.0, 0.0)[:, :, None] * np.eye(ns)
     Minv = np.linalg.inv(M)
-    D = np.where(np.arange(ns) < 3, 1.0, 0.5 if weighted else 1.0)
-    Minv = Minv * (D[:, None] * D[None, :])
+    if weighted == "count":
+        held = np.zeros(smask.shape, int)               # the patches holding each edge
+        for j, (s, _) in zip(J, slots):
+            if s >= 3:
+                np.add.at(held, (j[:, 0], j[:, 1], j[:, 2], np.full(nc, s)), 1)
+        D = np.stack([np.ones(nc) if s < 3 else
+                      1.0 / np.sqrt(np.maximum(held[j[:, 0], j[:, 1], j[:, 2], s], 1))
+                      for j, (s, _) in zip(J, slots)], 1)
+        Minv = Minv * (D[:, :, None] * D[:, None, :])
+    else:
+        D = np.where(np.arange(ns) < 3, 1.0, 0.5 if weighted else 1.0)
+        Minv = Minv * (D[:, None] * D[None, :])
 
     def apply(x):
         xs = np.stack([x[j[:, 0], j[:, 1], j[:, 2], s] for j, (s, _) in zip(J, slots)], 1)
