@@ -44,6 +44,7 @@ from . import stress_patches as sp
 
 COLUMNS = 9        # a listed index's compact entries: six stresses, three faces
 # the stress solves' Ct^-1 (Saddle's ct) and the V-cycles a velocity solve gets by default
+# (with the patches: where they couple; one where they do not)
 CT_KINDS = {"block": 1, "patches": 3}
 
 
@@ -60,9 +61,12 @@ class Saddle:
     the block one leaves out, and the later V-cycles of a velocity solve then work on the
     residual of its own face operator, matrix-free; the V-cycle itself stays the block
     one's); nu, coarse_nu, coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per
-    velocity solve (each on the last one's residual; default 1 with the block Ct, 3 with
-    the patches, the counts measured in docs/performance.md); restart: GMRES iterations
-    between restarts;
+    velocity solve (each on the last one's residual). By default 1 with the block Ct; with
+    the patches 3 where they couple (a yield-stress or power-law fluid: the later cycles
+    correct the V-cycle's block face operator towards the patches' own), 1 where they do
+    not (a Newtonian fluid, whose C has no coupling: there the patches are the block Ct),
+    the counts measured in docs/performance.md; restart: GMRES iterations between
+    restarts;
     cg_first: Jacobi CG iterations tried first (0: none). A Newton system that CG solves
     within them costs no hierarchy; one it does not goes on by GMRES from CG's residual
     (the hierarchy is built only then), so an easy direction costs what Jacobi's does and a
@@ -80,6 +84,7 @@ class Saddle:
                 "does not wrap around a periodic axis); use preconditioner='jacobi'")
         if ct not in CT_KINDS:
             raise ValueError(f"ct must be one of {', '.join(CT_KINDS)}, got {ct!r}")
+        self.cycles_asked = cycles            # (None: the default, see cycles_now)
         if cycles is None:
             cycles = CT_KINDS[ct]
         if int(restart) != restart or restart < 1:
@@ -92,6 +97,7 @@ class Saddle:
         self.restart = int(restart)
         self.cg_first = int(cg_first)
         self.cycles = int(cycles)
+        self.cycles_now = self.cycles       # at the last build (see build)
         self.ct = ct
         self.diagonal = None
         self.jacobi = Jacobi(grid)
@@ -137,7 +143,7 @@ class Saddle:
         ``M/dt + B^T Ct^-1 B`` with their Ct^-1)."""
         self.mg.vcycle(self.b_u, self.z_u)
         g = self.grid
-        for _ in range(self.cycles - 1):
+        for _ in range(self.cycles_now - 1):
             if self.patches is None:
                 level_product(self.mg.levels[0], self.z_u, self.e_r, serial, self.b_u)
             else:
@@ -153,8 +159,11 @@ class Saddle:
         coefficients (after :meth:`prepare`)."""
         self.face.setup(solver, self.sdt)
         self.mg.setup(solver, self.face)
+        self.cycles_now = self.cycles
         if self.patches is not None:
             self.patches.setup(solver, self.face.slot, self.face.k_used)
+            if self.cycles_asked is None and self.patches.coupled == 0:
+                self.cycles_now = 1
         self.setups += 1
 
     def apply(self, r, z) -> None:

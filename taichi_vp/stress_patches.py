@@ -70,6 +70,7 @@ class StressPatches:
         self.wt = None         # (capacity, 3): each edge's weight D, 1/sqrt(its patches)
         self.n = 0
         self.patches = 0       # patch cells at the last setup
+        self.coupled = 0       # of them, those whose C couples normals and edges (c1 != 0)
 
     def _reserve(self, n: int) -> None:
         if n > self.capacity:
@@ -93,9 +94,9 @@ class StressPatches:
         n = int(solver.n_act)
         self._reserve(n)
         self.n = n
-        self.patches = int(_factor(solver.act, n, slot, solver.sigma,
-                                   solver.coef, self.grid.w_stress, self.fac, self.pat,
-                                   self.wt, float(k), bool(solver.serial_kernels())))
+        counts = _factor(solver.act, n, slot, solver.sigma, solver.coef, self.grid.w_stress,
+                         self.fac, self.pat, self.wt, float(k), bool(solver.serial_kernels()))
+        self.patches, self.coupled = int(counts[0]), int(counts[1])
 
     def apply(self, solver, slot, x, out, cov) -> None:
         """out = Ct^-1 x on the listed indices (0 on the unknowns no patch holds) and cov =
@@ -122,9 +123,9 @@ def _entry(fac: ti.template(), q, a, b, v):
 def _factor(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
             sig: ti.types.ndarray(), coef: ti.types.ndarray(), ws: ti.types.ndarray(),
             fac: ti.types.ndarray(), pat: ti.types.ndarray(), wt: ti.types.ndarray(),
-            k: float, serial: ti.template()) -> ti.i32:
+            k: float, serial: ti.template()) -> ti.types.vector(2, ti.i32):
     """fac[q] = the Cholesky factor of M_c at each patch cell (pat[q] = 1), then wt[q] =
-    each edge's D; returns the patches."""
+    each edge's D; returns (the patches, those of them with c1 != 0)."""
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
@@ -184,10 +185,11 @@ def _factor(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
                 if p >= 0:
                     m += pat[p]
             wt[q, s - 3] = ti.select(m > 0, 1.0 / ti.sqrt(ti.max(m, 1) * 1.0), 0.0)
-    total = 0
+    total = ti.Vector([0, 0])
     ti.loop_config(serialize=True)
     for q in range(n):
-        total += pat[q]
+        if pat[q] == 1:
+            total += ti.Vector([1, ti.select(coef[act[q]][1] != 0.0, 1, 0)])
     return total
 
 

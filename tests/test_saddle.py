@@ -239,7 +239,8 @@ def test_stress_patches_are_the_additive_schwarz_of_the_probed_curvature(state):
 
 def test_stress_patches_are_the_block_ct_without_coupling():
     """A Newtonian fluid's C has no normal-shear coupling (c1 = 0): there the patches'
-    Ct^-1, with each edge weighted by the patches that hold it, is the block Ct^-1."""
+    Ct^-1, with each edge weighted by the patches that hold it, is the block Ct^-1, and a
+    velocity solve gets one V-cycle."""
     grid = _block_grid(np.random.default_rng(5))
     solver = vp.StressSolver(grid, vp.newtonian(200.0), RHO, SolverOptions(tol=1e-2))
     assert _gravity_step(grid, solver).converged
@@ -248,6 +249,9 @@ def test_stress_patches_are_the_block_ct_without_coupling():
     pre.prepare(solver, sdt)
     pre.build(solver)
     assert np.abs(solver.coef.to_numpy()[..., 1]).max() == 0.0
+    # no coupling: no defect to correct, one V-cycle a velocity solve
+    assert pre.patches.patches > 0 and pre.patches.coupled == 0 and pre.cycles_now == 1
+    assert Saddle(grid, ct="patches", cycles=2).cycles == 2       # (unless asked)
     smask = grid.w_stress.to_numpy() > 0
     x = np.random.default_rng(4).standard_normal(smask.shape) * smask
     solver.cg.r.from_numpy(x)
@@ -271,7 +275,8 @@ def test_patches_direction_meets_the_newton_residual_and_is_cgs(state):
     its_j, ok_j, d_j = _direction(solver, sdt, 1e-10 * gnorm, "jacobi")
     its_p, ok_p, d_p = _direction(solver, sdt, 1e-10 * gnorm, "saddle", ct="patches")
     assert ok_j and ok_p
-    assert solver.precond.cycles == 3 and solver.precond.patches.patches > 0
+    pre = solver.precond
+    assert pre.cycles_now == 3 and 0 < pre.patches.coupled <= pre.patches.patches
     solver.hessian_product(_stress_in(solver, d_p), solver.cg.hp, sdt)
     assert np.linalg.norm((solver.cg.hp.to_numpy() + grad)[smask]) <= 1e-10 * gnorm
     assert np.abs(d_p - d_j).max() <= 1e-6 * np.abs(d_j).max()
