@@ -342,11 +342,8 @@ def _first_half(act: ti.types.ndarray(), n: ti.i32, v: ti.types.ndarray(),
         for c in ti.static(range(3)):
             r_u[I][c] = v[q, 6 + c]
     if ti.static(patches):
-        sp.patch_solve_stage(act, n, slot, r_s, ws, fac, pat, wt, y, serial)
-        ti.loop_config(serialize=serial)
-        for q in range(n):
-            t, _c = sp.patch_gather_at(slot, ws, pat, y, q, act[q])
-            t_s[act[q]] = t
+        sp.patch_apply_stages(act, n, slot, r_s, ws, fac, pat, wt, y, t_s, t_s, False,
+                              serial)
     else:
         ti.loop_config(serialize=serial)
         for q in range(n):

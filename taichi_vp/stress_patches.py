@@ -258,18 +258,29 @@ def patch_gather_at(slot: ti.template(), ws: ti.template(), pat: ti.template(),
     return r, cov
 
 
-@ti.kernel
-def _apply(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
-           x: ti.types.ndarray(), ws: ti.types.ndarray(), fac: ti.types.ndarray(),
-           pat: ti.types.ndarray(), wt: ti.types.ndarray(), y: ti.types.ndarray(),
-           out: ti.types.ndarray(), cov: ti.types.ndarray(), serial: ti.template()):
+@ti.func
+def patch_apply_stages(act: ti.template(), n, slot: ti.template(), x: ti.template(),
+                       ws: ti.template(), fac: ti.template(), pat: ti.template(),
+                       wt: ti.template(), y: ti.template(), out: ti.template(),
+                       cov: ti.template(), with_cov: ti.template(), serial: ti.template()):
+    """out = Ct^-1 x on the listed indices (0 on the unknowns no patch holds); if
+    ``with_cov``, cov = 1 on the unknowns some patch holds, else 0 (stages of a kernel)."""
     patch_solve_stage(act, n, slot, x, ws, fac, pat, wt, y, serial)
     ti.loop_config(serialize=serial)
     for q in range(n):
         I = act[q]
         r, c = patch_gather_at(slot, ws, pat, y, q, I)
         out[I] = r
-        cov[I] = c
+        if ti.static(with_cov):
+            cov[I] = c
+
+
+@ti.kernel
+def _apply(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
+           x: ti.types.ndarray(), ws: ti.types.ndarray(), fac: ti.types.ndarray(),
+           pat: ti.types.ndarray(), wt: ti.types.ndarray(), y: ti.types.ndarray(),
+           out: ti.types.ndarray(), cov: ti.types.ndarray(), serial: ti.template()):
+    patch_apply_stages(act, n, slot, x, ws, fac, pat, wt, y, out, cov, True, serial)
 
 
 @ti.func
@@ -287,12 +298,7 @@ def patch_face_residual_stages(act: ti.template(), n, slot: ti.template(), z: ti
         I = act[q]
         t1[I] = ops._strain_potential_at(z, t1, t1, t1, ws, t1, I, inv_h, 0.0,
                                          ops.MODE_STRAIN)
-    patch_solve_stage(act, n, slot, t1, ws, fac, pat, wt, y, serial)
-    ti.loop_config(serialize=serial)
-    for q in range(n):
-        I = act[q]
-        r, _c = patch_gather_at(slot, ws, pat, y, q, I)
-        t2[I] = r
+    patch_apply_stages(act, n, slot, t1, ws, fac, pat, wt, y, t2, t2, False, serial)
     ops.divergence_listed_stages(act, n, t2, ws, out, walls, inv_h, serial)
     ti.loop_config(serialize=serial)
     for q in range(n):

@@ -152,21 +152,25 @@ def _direction(solver, sdt, atol, name, **kw):
     return its, ok, solver.dirn.to_numpy()
 
 
-def test_gmres_direction_meets_the_newton_residual_and_is_cgs(state):
+@pytest.mark.parametrize("ct", ["block", "patches"])
+def test_gmres_direction_meets_the_newton_residual_and_is_cgs(state, ct):
     grid, solver, _, sdt, _ = state
     grad = solver.grad.to_numpy()
     smask = grid.w_stress.to_numpy() > 0
     gnorm = float(np.linalg.norm(grad[smask]))
     its_j, ok_j, d_j = _direction(solver, sdt, 1e-10 * gnorm, "jacobi")
-    its_s, ok_s, d_s = _direction(solver, sdt, 1e-10 * gnorm, "saddle")
+    its_s, ok_s, d_s = _direction(solver, sdt, 1e-10 * gnorm, "saddle", ct=ct)
     assert ok_j and ok_s
+    if ct == "patches":          # a yielded fluid: they couple, three V-cycles
+        pre = solver.precond
+        assert pre.cycles_now == 3 and 0 < pre.patches.coupled <= pre.patches.patches
     out = solver.cg.hp
     solver.hessian_product(_stress_in(solver, d_s), out, sdt)
     assert np.linalg.norm((out.to_numpy() + grad)[smask]) <= 1e-10 * gnorm
     assert np.abs(d_s - d_j).max() <= 1e-6 * np.abs(d_j).max()
     assert its_s < its_j / 10, (its_s, its_j)
     # a loose tolerance stops early, and the residual then is what was asked
-    its_l, ok_l, d_l = _direction(solver, sdt, 0.3 * gnorm, "saddle")
+    its_l, ok_l, d_l = _direction(solver, sdt, 0.3 * gnorm, "saddle", ct=ct)
     assert ok_l and its_l < its_s
     solver.hessian_product(_stress_in(solver, d_l), out, sdt)
     assert np.linalg.norm((out.to_numpy() + grad)[smask]) <= 0.3 * gnorm
@@ -265,23 +269,6 @@ def test_stress_patches_are_the_block_ct_without_coupling():
     assert held[..., :3].any() and held[..., 3:].any()
     assert np.abs(block[held]).max() > 0
     assert np.abs((got - block)[held]).max() <= 1e-12 * np.abs(block[held]).max()
-
-
-def test_patches_direction_meets_the_newton_residual_and_is_cgs(state):
-    grid, solver, _, sdt, _ = state
-    grad = solver.grad.to_numpy()
-    smask = grid.w_stress.to_numpy() > 0
-    gnorm = float(np.linalg.norm(grad[smask]))
-    its_j, ok_j, d_j = _direction(solver, sdt, 1e-10 * gnorm, "jacobi")
-    its_p, ok_p, d_p = _direction(solver, sdt, 1e-10 * gnorm, "saddle", ct="patches")
-    assert ok_j and ok_p
-    pre = solver.precond
-    assert pre.cycles_now == 3 and 0 < pre.patches.coupled <= pre.patches.patches
-    solver.hessian_product(_stress_in(solver, d_p), solver.cg.hp, sdt)
-    assert np.linalg.norm((solver.cg.hp.to_numpy() + grad)[smask]) <= 1e-10 * gnorm
-    assert np.abs(d_p - d_j).max() <= 1e-6 * np.abs(d_j).max()
-    assert its_p < its_j / 10, (its_p, its_j)
-    solver.precond = pc.make("jacobi", solver)
 
 
 def test_patch_cycles_solve_the_patches_face_operator(state):
