@@ -28,7 +28,7 @@ holds is left to the caller (``covered``).
 
 Measured (docs/performance.md): with the later V-cycles on this Ct's own face operator
 (:func:`patch_face_residual`), the slump's GMRES iterations per Newton step grow with
-exponent 0.08 against the fluid cells from 25 to 100 cells, against 0.18 with the block Ct.
+exponent 0.079 against the fluid cells from 25 to 100 cells, against 0.18 with the block Ct.
 """
 
 import taichi as ti
