@@ -56,6 +56,10 @@ def init(arch: str = "cpu", precision: str = "f64", *, debug: bool = False,
         _lighter_source_positions()
         _sources_read_once()
     _host_copies()
+    # Taichi's ti.init starts a thread that posts the version and a machine id to Taichi's
+    # server once a day (every run where there is no network); a run makes no network
+    # calls, so it is skipped unless the environment asks for it
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     ti.init(**kwargs)
     _state["arch"] = arch
     _state["precision"] = precision

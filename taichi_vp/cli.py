@@ -236,6 +236,11 @@ def main(argv=None):
          "info": cmd_info}[args.command](args, rest)
     except KeyboardInterrupt:
         _fail("interrupted", 130)
+    except SystemExit as e:
+        if e.code == 2:          # a user's mistake, nothing written: see runner.run_script
+            from .runner import end_now
+            end_now(2)
+        raise
 
 
 if __name__ == "__main__":

@@ -88,6 +88,21 @@ def test_an_unwritable_output_directory_is_refused(tmp_path):
     assert "cannot write to the output directory" in done.stderr
 
 
+def test_a_scripts_user_error_ends_the_process_without_teardown():
+    """runner.run_script: exit code 2 (a user's mistake, nothing written) ends the process
+    at once, without the interpreter's teardown (atexit handlers do not run); any other
+    code ends it as usual."""
+    code = ("import atexit, sys; atexit.register(lambda: print('teardown')); "
+            "from taichi_vp.runner import run_script; "
+            "run_script(lambda: int(sys.argv[1]))")
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    for arg, teardown in (("2", False), ("0", True), ("1", True)):
+        done = subprocess.run([sys.executable, "-c", code, arg], capture_output=True,
+                              text=True, env=env, timeout=120)
+        assert done.returncode == int(arg)
+        assert ("teardown" in done.stdout) == teardown, (arg, done.stdout)
+
+
 def test_run_to_rest_stops_when_the_slump_has_stopped():
     """A stiff Bingham concrete (Y = 3000 Pa: Y/(rho g H) = 0.34) slumps a little and
     comes to rest: with a rest speed of 2 cm/s over 3 frames the run stops long before its

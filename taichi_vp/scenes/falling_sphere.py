@@ -16,7 +16,7 @@ import numpy as np
 
 import taichi_vp as vp
 from taichi_vp.runner import (scene_parser, scene_main, common_overrides, add_mix_options,
-                              mix_from_args, exit_code)
+                              mix_from_args, exit_code, run_script)
 from taichi_vp.shapes import Sphere
 
 NAME = "falling_sphere"
@@ -87,4 +87,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_script(main)

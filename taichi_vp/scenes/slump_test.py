@@ -23,7 +23,7 @@ import numpy as np
 
 import taichi_vp as vp
 from taichi_vp.runner import (scene_parser, scene_main, common_overrides, add_mix_options,
-                              mix_from_args, exit_code, first_crossing)
+                              mix_from_args, exit_code, first_crossing, run_script)
 from taichi_vp.shapes import ConeFrustum, Offset
 
 NAME = "slump_test"
@@ -223,4 +223,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_script(main)
