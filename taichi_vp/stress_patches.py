@@ -186,8 +186,7 @@ def _factor(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
                     m += pat[p]
             wt[q, s - 3] = ti.select(m > 0, 1.0 / ti.sqrt(ti.max(m, 1) * 1.0), 0.0)
     total = ti.Vector([0, 0])
-    ti.loop_config(serialize=True)
-    for q in range(n):
+    for q in range(n):        # (integer sums: the same in any order, parallel on a GPU)
         if pat[q] == 1:
             total += ti.Vector([1, ti.select(coef[act[q]][1] != 0.0, 1, 0)])
     return total
