@@ -23,6 +23,7 @@ the results are bit-identical however the chunks fall. A worker that waits past 
 bug, not a slow machine: about a minute) sets ``ctl[ERROR]`` and ``ctl[STOP]`` and leaves.
 """
 
+import numpy as np
 import taichi as ti
 
 from . import backend
@@ -165,13 +166,25 @@ def scatter_begin(deterministic: bool, spare, outs) -> int:
 
 def scatter_end(spare, chunks: int, outs) -> None:
     """After a scatter by chunks: each output = the sum of the chunks' sums, in chunk order;
-    each takes as many spare components as it has (a scalar one), in turn."""
+    each takes as many spare components as it has (a scalar one), in turn. On a CPU by
+    numpy on views of the arrays' memory (backend.host_view: the same additions in the same
+    order as the kernel, so the same bits, and no kernel to build at the start); else, or
+    where an array has no view, by :func:`_sum_spare`."""
     if chunks <= 1:
         return
+    sv = backend.host_view(spare)
     first = 0
     for out in outs:
         width = out.element_shape[0] if len(out.element_shape) else 0
-        _sum_spare(out, spare, chunks, first, width)
+        ov = None if sv is None else backend.host_view(out)
+        if ov is None:
+            _sum_spare(out, spare, chunks, first, width)
+        else:
+            part = (lambda c: sv[c, ..., first]) if width == 0 else \
+                (lambda c: sv[c, ..., first:first + width])
+            np.copyto(ov, part(0))
+            for c in range(1, chunks):
+                np.add(ov, part(c), out=ov)
         first += max(width, 1)
 
 

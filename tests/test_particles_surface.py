@@ -81,7 +81,8 @@ def test_particle_scatters_by_chunks_sum_in_a_fixed_order():
     """P2G and the averaged rule's kernel sums by chunks of particles (each chunk a task of
     the pool, workers.scatter_add): the same sums as every particle in order, to
     round-off, with 2 and 3 chunks (particles mirrored at the walls included); the same
-    bits every time for a given number of chunks (the spare left dirty by the last call)."""
+    bits every time for a given number of chunks (the spare left dirty by the last call),
+    and whether the chunks' sums are added by a kernel or by numpy."""
     from taichi_vp import workers as wk
     h, n = 0.1, (6, 5, 7)
     grid, a = _window(n, h)
@@ -108,6 +109,17 @@ def test_particle_scatters_by_chunks_sum_in_a_fixed_order():
         np.testing.assert_allclose(phi, phi1, rtol=0, atol=1e-13)
         again = both(spare)
         assert np.array_equal(again[0], vel) and np.array_equal(again[1], phi)
+        # the chunks' sums by the kernel (a GPU's way) and by numpy views (a CPU's): the
+        # same bits
+        from taichi_vp import backend
+        assert backend.host_view(spare) is not None        # (a CPU: numpy added them)
+        keep = backend.host_view
+        backend.host_view = lambda arr: None
+        try:
+            by_kernel = both(spare)
+        finally:
+            backend.host_view = keep
+        assert np.array_equal(by_kernel[0], vel) and np.array_equal(by_kernel[1], phi)
     with pytest.raises(ValueError, match="2 chunks or more"):
         wk.scatter_spare(ti.f64, grid.storage, 1)
     with pytest.raises(ValueError, match="spare is for arrays of shape"):
