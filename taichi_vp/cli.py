@@ -236,11 +236,13 @@ def main(argv=None):
          "info": cmd_info}[args.command](args, rest)
     except KeyboardInterrupt:
         _fail("interrupted", 130)
-    except SystemExit as e:
-        if e.code == 2:          # a user's mistake, nothing written: see runner.run_script
-            from .runner import end_now
-            end_now(2)
-        raise
+
+
+def console() -> None:
+    """The ``taichi-vp`` command and ``python -m taichi_vp``: :func:`main`, a scene's user
+    mistake ending the process at once (:func:`taichi_vp.runner.run_script`)."""
+    from .runner import run_script
+    run_script(main)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ one also exposes ``diagonal`` (the array of P^-1), which the CG kernel applies i
   calls in place of CG (:mod:`taichi_vp.saddle`). Walls only.
 * ``saddle-patches``: the same with the stress solves by cell patches (additive Schwarz,
   :mod:`taichi_vp.stress_patches`), which keep the normal-shear coupling of a yielded
-  fluid, and three V-cycles a velocity solve; its count grows least with the grid.
+  fluid, and three V-cycles a velocity solve where they couple (one where they do not: a
+  Newtonian fluid's patches are the block Ct); its count grows least with the grid.
 * ``multigrid``: a block preconditioner. The mean normal stress of each cell (the pressure
   direction, ``E q = q (1, 1, 1)/sqrt 3``) gets one geometric multigrid V-cycle on the
   pressure block ``A_p = E^T Hess Phi E = E^T dt B M^-1 B^T E``: the potential has no

@@ -450,25 +450,28 @@ def common_overrides(args) -> dict:
                                                                      "jacobi")))
 
 
+class UserMistake(SystemExit):
+    """A scene's user error, found before anything is written: exit code 2."""
+
+
 def _user_error(message: str):
-    """A user's mistake: one line on stderr, exit code 2 (a SystemExit: a sweep's worker
-    records it; a script ends at once, see :func:`run_script`)."""
+    """A user's mistake: one line on stderr, exit code 2 (a :class:`UserMistake`, a
+    SystemExit: a sweep's worker records it; a script ends at once, see
+    :func:`run_script`)."""
     sys.stderr.write(f"error: {message}\n")
-    sys.exit(2)
+    raise UserMistake(2)
 
 
 def run_script(main) -> None:
-    """A scene script's entry: ``main()``, then the process ends with its exit code. Exit
-    code 2 (a user's mistake: one line on stderr, nothing written yet) ends it at once
-    (:func:`end_now`), without the interpreter's and Taichi's teardown: right after
-    Taichi's start that teardown crashed now and then (SIGSEGV, exit code -11 instead of
-    2: about 1 run in 10 of the bad-input tests in some hours, none in 240 in others; the
-    cause was not found)."""
+    """A command's entry (the scene scripts, ``taichi-vp``): ``main()``, then the process
+    ends with its exit code. A :class:`UserMistake` (one line on stderr, nothing written
+    yet) ends it at once with exit code 2 (:func:`end_now`), without the interpreter's and
+    Taichi's teardown: right after Taichi's start that teardown crashed now and then
+    (SIGSEGV, exit code -11 instead of 2: about 1 run in 10 of the bad-input tests in some
+    hours, none in 240 in others; the cause was not found). Any other exit is as usual."""
     try:
         code = main()
-    except SystemExit as e:
-        code = e.code
-    if code == 2:
+    except UserMistake:
         end_now(2)
     sys.exit(code)
 

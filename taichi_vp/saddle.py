@@ -54,7 +54,8 @@ class Saddle:
     driver calls instead of CG. ``apply`` (the solver's fallback direction) is Jacobi's.
 
     k, radial: Ct's pressure curvature (a number, or "auto": from the viscous number at
-    each setup, :func:`taichi_vp.face_operator.auto_k`) and radial share (FaceOperator);
+    each setup, :func:`taichi_vp.face_operator.auto_k`) and radial share (FaceOperator;
+    1 with the patches, which keep C's whole radial curvature);
     ct: the stress solves' ``Ct^-1``, ``"block"`` (each cell's normal block and each edge
     alone, the face operator's own) or ``"patches"`` (additive Schwarz over each cell's
     fifteen stresses, :mod:`taichi_vp.stress_patches`: it keeps the normal-shear coupling
@@ -62,10 +63,11 @@ class Saddle:
     residual of its own face operator, matrix-free; the V-cycle itself stays the block
     one's); nu, coarse_nu, coarsest: the V-cycle's (FaceMultigrid); cycles: V-cycles per
     velocity solve (each on the last one's residual). By default 1 with the block Ct; with
-    the patches 3 where they couple (a yield-stress or power-law fluid: the later cycles
-    correct the V-cycle's block face operator towards the patches' own), 1 where they do
-    not (a Newtonian fluid, whose C has no coupling: there the patches are the block Ct),
-    the counts measured in docs/performance.md; restart: GMRES iterations between
+    the patches 3 for a Newton system where some patch couples (c1 != 0 in a patch cell: a
+    yield-stress or power-law fluid; the later cycles correct the V-cycle's block face
+    operator towards the patches' own), 1 for one where none does (a Newtonian fluid,
+    whose C has no coupling: there the patches are the block Ct), the counts measured in
+    docs/performance.md; restart: GMRES iterations between
     restarts;
     cg_first: Jacobi CG iterations tried first (0: none). A Newton system that CG solves
     within them costs no hierarchy; one it does not goes on by GMRES from CG's residual
@@ -84,6 +86,9 @@ class Saddle:
                 "does not wrap around a periodic axis); use preconditioner='jacobi'")
         if ct not in CT_KINDS:
             raise ValueError(f"ct must be one of {', '.join(CT_KINDS)}, got {ct!r}")
+        if ct == "patches" and radial != 1.0:
+            raise ValueError("the stress patches keep C's whole radial curvature: radial "
+                             f"must be 1 with ct='patches', got {radial!r}")
         self.cycles_asked = cycles            # (None: the default, see cycles_now)
         if cycles is None:
             cycles = CT_KINDS[ct]

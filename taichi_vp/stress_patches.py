@@ -167,7 +167,7 @@ def _factor(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
                     d -= fac[q, j * NS + m] ** 2
                 if d <= 0.0:
                     ok = 0
-                d = ti.sqrt(ti.max(d, 1e-300))
+                d = ti.select(d > 0.0, ti.sqrt(d), 1.0)    # (a dropped patch stays finite)
                 fac[q, j * NS + j] = d
                 for i in range(j + 1, NS):
                     v = fac[q, i * NS + j]

@@ -231,14 +231,48 @@ def test_stress_patches_are_the_additive_schwarz_of_the_probed_curvature(state):
     got, want = out.to_numpy() * smask, ref(x)
     assert np.abs(want).max() > 0
     assert np.abs(got - want).max() <= 1e-10 * np.abs(want).max()
-    # every unknown of a patch cell, or on an edge of one, is held
+    # every unknown of a patch cell is held, and an edge where the sum has a value
     held = cov.to_numpy().astype(bool)
     assert held[cell][:, :3].all() and not held[smask[..., 0] & ~cell][:, :3].any()
+    assert held[..., 3:].any() and not (np.abs(want) > 0)[~held].any()
     # against the block Ct: the same normal blocks' scale, but not the same inverse
     solver.cg.z.fill(0)
     pre.face.apply_ct_inverse(solver, xa, solver.cg.z)
     block = solver.cg.z.to_numpy() * smask
     assert 1e-3 * np.abs(want).max() < np.abs(block - want).max() < np.abs(want).max()
+
+
+def test_patches_factorization_solves_the_velocity_row(state):
+    """With the patches and a converged velocity solve (exact V-cycles, forty of them, the
+    later ones on the residual of the patches' own face operator), z = P^-1 r meets P's
+    second row ``B^T z_s - (M/dt) z_u = r_u`` with P built on the patches' Ct^-1: so both
+    halves and the later cycles' residual use that Ct^-1 (the block one in any of them
+    would break the row)."""
+    grid, solver, _, sdt, rng = state
+    pre = Saddle(grid, coarsest=100000, cg_first=0, ct="patches", cycles=40)
+    pre.prepare(solver, sdt)
+    pre.build(solver)
+    assert len(pre.mg.levels) == 1 and pre.cycles_now == 40
+    s, smask = _unknown_stress(grid, rng)
+    cov = _cover(grid)                    # (where no patch holds a stress: Jacobi, not P)
+    solver.cg.r.from_numpy(s)
+    solver.cg.hp.fill(0)
+    pre.patches.apply(solver, pre.face.slot, solver.cg.r, solver.cg.hp, cov)
+    s = s * cov.to_numpy().astype(bool)
+    wf = grid.w_face.to_numpy()
+    fmask = wf > 0
+    r_u = rng.standard_normal(wf.shape) * fmask
+    n = solver.n_act
+    at = tuple(solver.act.to_numpy()[:n].T)
+    z, _ = pre.precondition_and_multiply(solver, sdt,
+                                         np.concatenate([s[at], r_u[at]], axis=1).ravel())
+    z = z.reshape(n, 9)
+    z_s, z_u = np.zeros(s.shape), np.zeros(r_u.shape)
+    z_s[at], z_u[at] = z[:, :6], z[:, 6:]
+    bt = _divergence(grid, solver, z_s)
+    assert np.abs(z_u * fmask).max() > 0
+    scale = max(np.abs(r_u).max(), np.abs(bt).max())
+    assert np.abs((bt - wf / sdt * z_u * fmask - r_u) * fmask).max() <= 1e-8 * scale
 
 
 def test_stress_patches_are_the_block_ct_without_coupling():
@@ -436,7 +470,8 @@ def test_bad_input_is_a_clear_error():
     walls = vp.MacGrid((5, 4, 6), 0.1, vp.Walls.make("free_slip"))
     for bad in (dict(restart=0), dict(cg_first=-1), dict(restart=2.5), dict(cycles=0),
                 dict(k="automatic"), dict(k=-0.1), dict(k=True), dict(k=float("nan")),
-                dict(k=float("inf")), dict(k=None), dict(ct="schwarz"), dict(ct=None)):
+                dict(k=float("inf")), dict(k=None), dict(ct="schwarz"), dict(ct=None),
+                dict(ct="patches", radial=0.5)):
         with pytest.raises(ValueError):
             Saddle(walls, **bad)
     with pytest.raises(ValueError, match="preconditioner"):

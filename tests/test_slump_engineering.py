@@ -89,18 +89,21 @@ def test_an_unwritable_output_directory_is_refused(tmp_path):
 
 
 def test_a_scripts_user_error_ends_the_process_without_teardown():
-    """runner.run_script: exit code 2 (a user's mistake, nothing written) ends the process
-    at once, without the interpreter's teardown (atexit handlers do not run); any other
-    code ends it as usual."""
+    """runner.run_script: a user's mistake (UserMistake, exit code 2, nothing written) ends
+    the process at once, without the interpreter's teardown (atexit handlers do not run);
+    any other exit, exit code 2 from elsewhere included, ends it as usual."""
     code = ("import atexit, sys; atexit.register(lambda: print('teardown')); "
-            "from taichi_vp.runner import run_script; "
-            "run_script(lambda: int(sys.argv[1]))")
+            "from taichi_vp.runner import run_script, _user_error; "
+            "arg = sys.argv[1]; "
+            "run_script(lambda: _user_error('bad') if arg == 'mistake' else int(arg))")
     env = {**os.environ, "PYTHONPATH": ROOT}
-    for arg, teardown in (("2", False), ("0", True), ("1", True)):
+    for arg, rc, teardown in (("mistake", 2, False), ("2", 2, True), ("0", 0, True),
+                              ("1", 1, True)):
         done = subprocess.run([sys.executable, "-c", code, arg], capture_output=True,
                               text=True, env=env, timeout=120)
-        assert done.returncode == int(arg)
+        assert done.returncode == rc, (arg, done.stderr)
         assert ("teardown" in done.stdout) == teardown, (arg, done.stdout)
+        assert ("error: bad" in done.stderr) == (arg == "mistake")
 
 
 def test_run_to_rest_stops_when_the_slump_has_stopped():

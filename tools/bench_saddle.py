@@ -37,6 +37,9 @@ def parse_variant(text):
             kw[k] = int(v) if v.lstrip("-").isdigit() else float(v)
         except ValueError:
             kw[k] = v                          # (a word, such as k=auto)
+    if name == "saddle-patches":          # (the registry's name for ct=patches)
+        name = "saddle"
+        kw.setdefault("ct", "patches")
     if kw and name != "saddle":
         raise SystemExit(f"options are for the saddle preconditioner only: {text!r}")
     return name, kw
