@@ -40,6 +40,7 @@ from . import operators as ops
 SLOTS = tuple([(s, (0, 0, 0)) for s in range(3)]
               + [(s, o) for s in range(3, 6) for o in CELL_EDGES[s]])
 NS = len(SLOTS)                  # 15
+NT = NS * (NS + 1) // 2          # a patch's stored entries: the lower triangle, by rows
 
 
 def _cells_of(a):
@@ -64,7 +65,7 @@ class StressPatches:
     def __init__(self, grid):
         self.grid = grid
         self.capacity = 0
-        self.fac = None        # (capacity, NS * NS): M_c, then its Cholesky factor (lower)
+        self.fac = None        # (capacity, NT): M_c's lower triangle, then its Cholesky factor
         self.y = None          # (capacity, NS): each patch's solution (scratch)
         self.pat = None        # (capacity,) i32: 1 where the listed index is a patch cell
         self.wt = None         # (capacity, 3): each edge's weight D, 1/sqrt(its patches)
@@ -76,7 +77,7 @@ class StressPatches:
         if n > self.capacity:
             cap = max(64, int(1.25 * n))
             R = self.grid.real
-            self.fac = ti.ndarray(R, (cap, NS * NS))
+            self.fac = ti.ndarray(R, (cap, NT))
             self.y = ti.ndarray(R, (cap, NS))
             self.pat = ti.ndarray(ti.i32, cap)
             self.wt = ti.ndarray(R, (cap, 3))
@@ -114,9 +115,9 @@ class StressPatches:
 # kernels and stages
 # ---------------------------------------------------------------------------------------
 @ti.func
-def _entry(fac: ti.template(), q, a, b, v):
-    fac[q, a * NS + b] = v
-    fac[q, b * NS + a] = v
+def _tri(i, j):
+    """Where entry (i, j), j <= i, of a patch's lower triangle is stored."""
+    return i * (i + 1) // 2 + j
 
 
 @ti.kernel
@@ -157,23 +158,23 @@ def _factor(act: ti.types.ndarray(), n: ti.i32, slot: ti.types.ndarray(),
                                 v += 0.25 * coef[I + ti.Vector(o)][3]
                     # an unknown the patch lacks: its row and column of the identity
                     if ti.static(a == b):
-                        _entry(fac, q, a, b, ti.select(on[a] == 1, v, 1.0))
+                        fac[q, _tri(b, a)] = ti.select(on[a] == 1, v, 1.0)
                     else:
-                        _entry(fac, q, a, b, ti.select(on[a] * on[b] == 1, v, 0.0))
+                        fac[q, _tri(b, a)] = ti.select(on[a] * on[b] == 1, v, 0.0)
             ok = 1
             for j in range(NS):                  # Cholesky in place (loops, not unrolled)
-                d = fac[q, j * NS + j]
+                d = fac[q, _tri(j, j)]
                 for m in range(j):
-                    d -= fac[q, j * NS + m] ** 2
+                    d -= fac[q, _tri(j, m)] ** 2
                 if d <= 0.0:
                     ok = 0
                 d = ti.select(d > 0.0, ti.sqrt(d), 1.0)    # (a dropped patch stays finite)
-                fac[q, j * NS + j] = d
+                fac[q, _tri(j, j)] = d
                 for i in range(j + 1, NS):
-                    v = fac[q, i * NS + j]
+                    v = fac[q, _tri(i, j)]
                     for m in range(j):
-                        v -= fac[q, i * NS + m] * fac[q, j * NS + m]
-                    fac[q, i * NS + j] = v / d
+                        v -= fac[q, _tri(i, m)] * fac[q, _tri(j, m)]
+                    fac[q, _tri(i, j)] = v / d
             pat[q] = ok
     ti.loop_config(serialize=serial)
     for q in range(n):
@@ -220,14 +221,14 @@ def patch_solve_stage(act: ti.template(), n, slot: ti.template(), x: ti.template
             for i in range(NS):                  # L L^T y = y
                 v = y[q, i]
                 for m in range(i):
-                    v -= fac[q, i * NS + m] * y[q, m]
-                y[q, i] = v / fac[q, i * NS + i]
+                    v -= fac[q, _tri(i, m)] * y[q, m]
+                y[q, i] = v / fac[q, _tri(i, i)]
             for i_ in range(NS):
                 i = NS - 1 - i_
                 v = y[q, i]
                 for m in range(i + 1, NS):
-                    v -= fac[q, m * NS + i] * y[q, m]
-                y[q, i] = v / fac[q, i * NS + i]
+                    v -= fac[q, _tri(m, i)] * y[q, m]
+                y[q, i] = v / fac[q, _tri(i, i)]
             for a in ti.static(range(NS)):
                 J = I + ti.Vector(SLOTS[a][1])
                 y[q, a] = ti.select(ws[J][SLOTS[a][0]] > 0.0,
