@@ -28,7 +28,7 @@ import numpy as np
 import taichi as ti
 
 from .boundaries import FREE_SLIP, PERIODIC
-from .face_operator import FACE_STENCIL, ROW, Level, _slots
+from .face_operator import FACE_STENCIL, ROW, Level, _slots, list_capacity
 from .layout import PAD
 from . import operators as ops
 
@@ -71,10 +71,10 @@ class CoarseLevel:
         self.n_act = int(ops.list_marked(self.mark, self.act, self.rows))
         _slots(self.act, self.n_act, self.slot)
         if self.n_act > self.capacity:
-            self.capacity = max(64, int(1.25 * self.n_act))
+            self.capacity = list_capacity(self.n_act)
             self.stencil = ti.ndarray(self.real, (self.capacity, 3 * CROW))
         if fine.n_act > self.fine_capacity:
-            self.fine_capacity = max(64, int(1.25 * fine.n_act))
+            self.fine_capacity = list_capacity(fine.n_act)
             self.weights = ti.ndarray(self.real, (self.fine_capacity, 3 * PARENTS))
             self.parents = ti.ndarray(ti.i32, (self.fine_capacity, 3 * PARENTS))
         _prolongation(fine.act, fine.n_act, fine.faces, self.exists, self.weights,

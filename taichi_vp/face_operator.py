@@ -67,6 +67,12 @@ def auto_k(viscous_number: float) -> float:
     return min(K_MAX, max(K_MIN, K_MAX * v / V_REF))
 
 
+def list_capacity(n: int) -> int:
+    """Rows to allocate for arrays sized to n listed indices: a quarter more (the list
+    grows as the fluid moves), at least 64. Every array sized to the list grows by this."""
+    return max(64, int(1.25 * n))
+
+
 def _face_stencil():
     """Each component's row: the (component, index offset) pairs two faces of one element
     (a cell's six, an edge's four) can have, sorted; 15 for every component (the face
@@ -147,7 +153,7 @@ class FaceOperator:
 
     def _reserve(self, n: int) -> None:
         if n > self.capacity:
-            cap = max(64, int(1.25 * n))
+            cap = list_capacity(n)
             R = self.grid.real
             self.ct = ti.ndarray(R, (cap, CT_ENTRIES))
             self.stencil = ti.ndarray(R, (cap, ENTRIES))

@@ -19,7 +19,7 @@ for a GPU is not built yet.
 
 import taichi as ti
 
-from .face_operator import FACE_STENCIL, ROW, _neighbour
+from .face_operator import FACE_STENCIL, ROW, _neighbour, list_capacity
 from .face_multigrid import CROW, SPAN
 from .layout import STRAIN_STENCIL
 from . import operators as ops
@@ -56,7 +56,7 @@ class EdgePatchGS:
         reads this level until the next setup)."""
         n = level.n_act
         if n > self.capacity:
-            cap = max(64, int(1.25 * n))
+            cap = list_capacity(n)
             self.inv = ti.ndarray(level.stencil.dtype, (cap, len(FAMILIES) * PATCH))
             self.capacity = cap
         self.lv = level

@@ -26,7 +26,7 @@ import taichi as ti
 
 from .boundaries import PERIODIC
 from .face_multigrid import PARENTS, SPAN, CoarseLevel
-from .face_operator import FACE_STENCIL, ROW
+from .face_operator import FACE_STENCIL, ROW, list_capacity
 from .face_smoother import EdgePatchGS, row_times
 from .layout import PAD
 from . import operators as ops
@@ -204,7 +204,7 @@ class FaceMultigrid:
             self._modes_nd.append(None)
         pair = self._modes_nd[lvl]
         if pair is None or pair[0].shape[0] < n:
-            cap = max(64, int(1.25 * n))
+            cap = list_capacity(n)
             pair = tuple(ti.ndarray(self.grid.real, (cap, 3 * MODES)) for _ in range(2))
             self._modes_nd[lvl] = pair
         return pair

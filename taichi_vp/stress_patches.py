@@ -33,6 +33,7 @@ exponent 0.079 against the fluid cells from 25 to 100 cells, against 0.18 with t
 
 import taichi as ti
 
+from .face_operator import list_capacity
 from .layout import CELL_EDGES, EDGE_CELLS
 from . import operators as ops
 
@@ -75,7 +76,7 @@ class StressPatches:
 
     def _reserve(self, n: int) -> None:
         if n > self.capacity:
-            cap = max(64, int(1.25 * n))
+            cap = list_capacity(n)
             R = self.grid.real
             self.fac = ti.ndarray(R, (cap, NT))
             self.y = ti.ndarray(R, (cap, NS))
