@@ -360,8 +360,12 @@ class _Unreadable:
     error: BaseException
 
 
-_BOOT = ("import json, sys; sys.path[:] = json.loads(sys.argv[1]); "
-         "from taichi_vp.frames import serve; serve(int(sys.argv[2]), sys.argv[3])")
+# (the writer ends at once when it has answered every frame: it holds no open file then,
+# and the interpreter's teardown of the mesh libraries took 0.15-0.2 s, which the run
+# waited for at its exit; an error still ends it with its traceback, exit code 1)
+_BOOT = ("import json, os, sys; sys.path[:] = json.loads(sys.argv[1]); "
+         "from taichi_vp.frames import serve; serve(int(sys.argv[2]), sys.argv[3]); "
+         "sys.stdout.flush(); sys.stderr.flush(); os._exit(0)")
 
 
 def _here() -> str:
