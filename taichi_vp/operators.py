@@ -17,6 +17,7 @@ padded faces and folded, so ``<B u, s> = <u, B^T s>`` holds to round-off for eve
 """
 
 
+import numpy as np
 import taichi as ti
 
 from . import backend
@@ -554,9 +555,32 @@ def mark_near_weights(wc: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.typ
                     mark[J] = 1
 
 
+def list_marked(mark, act, rows) -> int:
+    """act[0 .. count) = the marked storage indices (i, j, k) of ``mark`` (a 3-D i32 array)
+    in index order; returns count. On a CPU by numpy on views of the arrays (no kernel to
+    build at the start; the same list); elsewhere by :func:`_list_marked`, a parallel
+    prefix sum (``rows``: its row offsets). A list longer than act is an error."""
+    mv = backend.host_view(mark)
+    av = None if mv is None else backend.host_view(act)
+    if av is None:
+        count = int(_list_marked(mark, act, rows))
+        if count > act.shape[0]:
+            raise RuntimeError(f"{count} marked indices, room for {act.shape[0]}")
+        return count
+    flat = np.flatnonzero(mv)
+    count = int(flat.size)
+    if count > av.shape[0]:
+        raise RuntimeError(f"{count} marked indices, room for {av.shape[0]}")
+    n1, n2 = mv.shape[1], mv.shape[2]
+    av[:count, 0] = flat // (n1 * n2)
+    av[:count, 1] = (flat // n2) % n1
+    av[:count, 2] = flat % n2
+    return count
+
+
 @ti.kernel
-def list_marked(mark: ti.types.ndarray(), act: ti.types.ndarray(),
-                rows: ti.types.ndarray()) -> ti.i32:
+def _list_marked(mark: ti.types.ndarray(), act: ti.types.ndarray(),
+                 rows: ti.types.ndarray()) -> ti.i32:
     """act[0 .. count) = the marked storage indices in index order; returns count.
 
     A parallel prefix sum: each (i, j) row counts its marks (in parallel), the counts are

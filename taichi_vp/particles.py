@@ -36,6 +36,7 @@ Transfers are chosen by name (:data:`TRANSFERS`):
 import numpy as np
 import taichi as ti
 
+from . import backend
 from .boundaries import PERIODIC
 from .layout import PAD, VELOCITY_OFFSET
 from . import operators as ops
@@ -351,8 +352,20 @@ def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, determi
     _normalise(acc, wsum, vel, known, walls)
 
 
+def bounds(x) -> np.ndarray:
+    """(min x, min y, min z, max x, max y, max z) of the particle positions (m), a numpy
+    array. On a CPU by numpy on a view of the positions (no kernel to build at the start;
+    the same values: a min or max does not round; a NaN is passed over, as the kernel's
+    atomics do); elsewhere a kernel."""
+    v = backend.host_view(x)
+    if v is not None and len(v):
+        return np.concatenate([np.fmin.reduce(v, axis=0), np.fmax.reduce(v, axis=0)]
+                              ).astype(np.float64)
+    return np.asarray(_bounds(x).to_numpy(), dtype=np.float64)
+
+
 @ti.kernel
-def bounds(x: ti.types.ndarray()) -> ti.types.vector(6, ti.f64):
+def _bounds(x: ti.types.ndarray()) -> ti.types.vector(6, ti.f64):
     """(min x, min y, min z, max x, max y, max z) of the particle positions (m). (f64 named:
     a bare ``float`` in a vector type is fixed at import, before ``init``, as f32.)"""
     # six scalars, not a vector's elements: Taichi gives each thread its own partial

@@ -68,9 +68,18 @@ def dot_faces(a, b, wf, rows, times_w: bool = False) -> float:
     return _dot_faces(a, b, wf, rows, bool(times_w))
 
 
+def max_abs(a, rows) -> float:
+    """max over the array of |a| (largest component; a NaN is passed over, as the kernel's
+    max does). On a CPU by numpy on a view of the array (no kernel to build at the start;
+    the same value: a max does not round); elsewhere a kernel (``rows``: its row maxima)."""
+    v = backend.host_view(a)
+    if v is not None:
+        return float(np.fmax.reduce(np.abs(v), axis=None, initial=0.0))
+    return float(_max_abs(a, rows))
+
+
 @ti.kernel
-def max_abs(a: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
-    """max over the array of |a| (largest component)."""
+def _max_abs(a: ti.types.ndarray(), rows: ti.types.ndarray()) -> float:
     for i, j in ti.ndrange(a.shape[0], a.shape[1]):
         s = 0.0
         for k in range(a.shape[2]):

@@ -423,7 +423,7 @@ class Simulation:
 
     # -- the window ------------------------------------------------------------------------
     def _needed(self):
-        b = pt.bounds(self.x).to_numpy()
+        b = pt.bounds(self.x)
         lo = np.floor(b[:3] * self.inv_h).astype(int) - self.margin
         hi = np.floor(b[3:] * self.inv_h).astype(int) + 1 + self.margin
         N = np.array(self.scene.cells)
@@ -632,8 +632,7 @@ class Simulation:
         t0 = time.perf_counter()
         # body force on the advected velocity, then the stress solve
         g = sc.gravity * dt
-        _body_force(w.u_adv, w.solver.ustar, ti.Vector([float(c) for c in g]),
-                    w.grid.face_kind, w.grid.u_solid)
+        _body_force_into(w.u_adv, w.solver.ustar, g, w.grid.face_kind, w.grid.u_solid)
         ti.sync()
         rate = self.divergence_target(dt)
         t1 = time.perf_counter()
@@ -654,7 +653,7 @@ class Simulation:
         # advection: particles take the new velocity (PIC; APIC: and its gradient, C) and
         # move through the mean of the velocity before and after the force steps (exact for
         # a uniform acceleration)
-        _mean(w.u_adv, w.solver.vel, w.u_mid)
+        _mean_into(w.u_adv, w.solver.vel, w.u_mid)
         pt.grid_to_particles(self.x, self.v, w.solver.vel, origin, self.inv_h, self.C)
         pt.advect(self.x, self.v, w.u_mid, origin, self.inv_h, dt, sc.substeps, self.box_vec,
                   self.walls_vec, 1e-6 * self.h, w.grid.solid_cell, w.grid.solid_vel,
@@ -819,6 +818,28 @@ def _copy_overlap(src, src_lo, src_n, dst, dst_lo, dst_n):
     t = tuple(slice(lo[d] - dst_lo[d] + PAD, hi[d] - dst_lo[d] + PAD) for d in range(3))
     b[t] = a[s]
     dst.from_numpy(b)
+
+
+def _body_force_into(u_adv, ustar, gdt, kind, us) -> None:
+    """:func:`_body_force`; on a CPU by numpy on views of the arrays (no kernel to build at
+    the start; the same additions, so the same bits)."""
+    views = [backend.host_view(a) for a in (u_adv, ustar, kind, us)]
+    if any(v is None for v in views):
+        _body_force(u_adv, ustar, ti.Vector([float(c) for c in gdt]), kind, us)
+        return
+    va, vs, vk, vu = views
+    np.copyto(vs, np.where(vk == FACE_SOLID, vu, va + np.asarray(gdt, dtype=va.dtype)))
+
+
+def _mean_into(a, b, out) -> None:
+    """out = (a + b) / 2 (:func:`_mean`); on a CPU by numpy on views of the arrays (the same
+    bits, and no kernel to build at the start)."""
+    va, vb, vo = (backend.host_view(x) for x in (a, b, out))
+    if va is None or vb is None or vo is None:
+        _mean(a, b, out)
+        return
+    np.add(va, vb, out=vo)
+    vo *= 0.5
 
 
 @ti.kernel
