@@ -564,9 +564,22 @@ def _extrapolate_layer(vel: ti.types.ndarray(), tag: ti.types.ndarray(),
     return count
 
 
+def tag_from_weights(w, tag, vel) -> None:
+    """tag = 1 where the face weight is > 0 (a known velocity), else 0 and vel = 0. On a CPU
+    by numpy on views of the arrays (no kernel to build at the start; the same values);
+    elsewhere :func:`_tag_from_weights`."""
+    vw, vt, vv = (backend.host_view(a) for a in (w, tag, vel))
+    if vw is None or vt is None or vv is None:
+        _tag_from_weights(w, tag, vel)
+        return
+    known = vw > 0.0
+    np.copyto(vt, known)
+    np.copyto(vv, 0.0, where=~known)
+
+
 @ti.kernel
-def tag_from_weights(w: ti.types.ndarray(), tag: ti.types.ndarray(), vel: ti.types.ndarray()):
-    """tag = 1 where the face weight is > 0 (a known velocity), else 0 and vel = 0."""
+def _tag_from_weights(w: ti.types.ndarray(), tag: ti.types.ndarray(),
+                      vel: ti.types.ndarray()):
     for I in ti.grouped(w):
         for c in ti.static(range(3)):
             known = w[I][c] > 0.0

@@ -28,6 +28,7 @@ from dataclasses import dataclass, asdict
 import numpy as np
 import taichi as ti
 
+from . import backend
 from . import operators as ops
 from . import precond as pc
 from .pcg import PCG
@@ -691,9 +692,18 @@ def _add_normal(a: ti.types.ndarray(), ws: ti.types.ndarray(), value: float):
             a[I][c] += ws[I][c] * value
 
 
+def _mask_stress(sig, ws) -> None:
+    """sigma = 0 where it is not an unknown (W_s = 0). On a CPU by numpy on views of the
+    arrays (no kernel to build at the start; the same values); elsewhere a kernel."""
+    vs, vw = backend.host_view(sig), backend.host_view(ws)
+    if vs is None or vw is None:
+        _mask_stress_kernel(sig, ws)
+        return
+    np.copyto(vs, 0.0, where=~(vw > 0.0))
+
+
 @ti.kernel
-def _mask_stress(sig: ti.types.ndarray(), ws: ti.types.ndarray()):
-    """sigma = 0 where it is not an unknown (W_s = 0)."""
+def _mask_stress_kernel(sig: ti.types.ndarray(), ws: ti.types.ndarray()):
     for I in ti.grouped(sig):
         for s in ti.static(range(6)):
             sig[I][s] = ti.select(ws[I][s] > 0.0, sig[I][s], 0.0)

@@ -180,10 +180,15 @@ def test_what_a_solve_sums_on_the_list_is_zero_off_it(collapse):
         assert solver._dot_listed_or_all(arr, arr, True) == pytest.approx(whole, rel=1e-13)
 
 
-def test_index_list_is_the_marked_indices_in_order(rng):
-    """The parallel prefix sum lists exactly the marked indices, in index order."""
+@pytest.mark.parametrize("host", [True, False], ids=["numpy", "prefix-sum kernel"])
+def test_index_list_is_the_marked_indices_in_order(rng, monkeypatch, host):
+    """The index list (numpy on a CPU; elsewhere the parallel prefix sum) is exactly the
+    marked indices, in index order; a list longer than its array is an error."""
+    from taichi_vp import backend
     from taichi_vp import operators as ops
     import taichi as ti
+    if not host:
+        monkeypatch.setattr(backend, "host_view", lambda arr: None)
     mark_np = (rng.uniform(size=(6, 5, 7)) < 0.3).astype(np.int32)
     mark = ti.ndarray(ti.i32, mark_np.shape)
     mark.from_numpy(mark_np)
@@ -193,6 +198,9 @@ def test_index_list_is_the_marked_indices_in_order(rng):
     want = np.argwhere(mark_np != 0)
     assert n == len(want)
     assert np.array_equal(act.to_numpy()[:n], want)
+    if host:
+        with pytest.raises(RuntimeError, match="room for"):
+            ops.list_marked(mark, ti.Vector.ndarray(3, ti.i32, n - 1), rows)
 
 
 def _column(precond, depth=0.73):

@@ -1,0 +1,100 @@
+"""On a CPU some small steps run by numpy on views of Taichi's arrays (no kernel to build at
+the start): each gives exactly what its kernel (the path on a GPU) gives."""
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from taichi_vp import backend
+from taichi_vp import levelset as ls
+from taichi_vp import particles as pt
+from taichi_vp import reductions as red
+from taichi_vp import simulation as sim_mod
+from taichi_vp import stress_solve as ss
+from taichi_vp.grid import FACE_SOLID
+
+SHAPE = (5, 6, 7)
+
+
+def _vec(n, values, dtype=ti.f64):
+    a = ti.Vector.ndarray(n, dtype, values.shape[:-1])
+    a.from_numpy(values)
+    return a
+
+
+def _both(monkeypatch, run):
+    """run() on the host path, then on the kernel path (host_view unavailable)."""
+    host = run()
+    assert backend.host_view(ti.ndarray(ti.f64, 4)) is not None     # (a CPU: numpy ran)
+    with monkeypatch.context() as m:
+        m.setattr(backend, "host_view", lambda arr: None)
+        kernel = run()
+    return host, kernel
+
+
+def test_max_abs_and_bounds_are_the_kernels(rng, monkeypatch):
+    a = _vec(6, rng.normal(size=SHAPE + (6,)))
+    rows = ti.ndarray(ti.f64, SHAPE[:2])
+    host, kernel = _both(monkeypatch, lambda: red.max_abs(a, rows))
+    assert host == kernel == np.abs(a.to_numpy()).max()
+    x = _vec(3, rng.uniform(-1.0, 2.0, size=(500, 3)))
+    host, kernel = _both(monkeypatch, lambda: pt.bounds(x))
+    xs = x.to_numpy()
+    assert np.array_equal(host, kernel)
+    assert np.array_equal(host, np.concatenate([xs.min(0), xs.max(0)]))
+
+
+def test_body_force_and_mean_are_the_kernels(rng, monkeypatch):
+    u_adv = _vec(3, rng.normal(size=SHAPE + (3,)))
+    us = _vec(3, rng.normal(size=SHAPE + (3,)))
+    kinds = rng.integers(0, FACE_SOLID + 2, size=SHAPE + (3,)).astype(np.int32)
+    kind = _vec(3, kinds, ti.i32)
+    gdt = (0.0, -9.81 * 1.7e-3, 3.3e-5)
+
+    def force():
+        out = _vec(3, np.zeros(SHAPE + (3,)))
+        sim_mod._body_force_into(u_adv, out, gdt, kind, us)
+        return out.to_numpy()
+
+    host, kernel = _both(monkeypatch, force)
+    assert np.array_equal(host, kernel)
+    solid = kinds == FACE_SOLID
+    assert solid.any() and np.array_equal(host[solid], us.to_numpy()[solid])
+    b = _vec(3, rng.normal(size=SHAPE + (3,)))
+
+    def mean():
+        out = _vec(3, np.zeros(SHAPE + (3,)))
+        sim_mod._mean_into(u_adv, b, out)
+        return out.to_numpy()
+
+    host, kernel = _both(monkeypatch, mean)
+    assert np.array_equal(host, kernel)
+    assert np.array_equal(host, 0.5 * (u_adv.to_numpy() + b.to_numpy()))
+
+
+def test_masks_are_the_kernels(rng, monkeypatch):
+    weights = np.where(rng.uniform(size=SHAPE + (6,)) < 0.4, 0.0, rng.uniform(size=SHAPE + (6,)))
+    ws = _vec(6, weights)
+    start = rng.normal(size=SHAPE + (6,))
+
+    def mask():
+        sig = _vec(6, start)
+        ss._mask_stress(sig, ws)
+        return sig.to_numpy()
+
+    host, kernel = _both(monkeypatch, mask)
+    assert np.array_equal(host, kernel)
+    assert np.all(host[weights == 0.0] == 0.0) and np.array_equal(host[weights > 0],
+                                                                  start[weights > 0])
+    wf = _vec(3, weights[..., :3])
+    vel0 = rng.normal(size=SHAPE + (3,))
+
+    def tag():
+        t = ti.Vector.ndarray(3, ti.i32, SHAPE)
+        v = _vec(3, vel0)
+        ls.tag_from_weights(wf, t, v)
+        return t.to_numpy(), v.to_numpy()
+
+    (th, vh), (tk, vk) = _both(monkeypatch, tag)
+    assert np.array_equal(th, tk) and np.array_equal(vh, vk)
+    assert np.array_equal(th, (weights[..., :3] > 0).astype(np.int32))
