@@ -387,8 +387,20 @@ def _bounds(x: ti.types.ndarray()) -> ti.types.vector(6, ti.f64):
     return ti.Vector([lo0, lo1, lo2, hi0, hi1, hi2])
 
 
+def speed_max(v) -> float:
+    """The largest particle speed |v| (m/s). On a CPU by numpy on a view of the velocities
+    (no kernel to build at the start; the same value: the same products and sums in the
+    same order, and a max does not round; a NaN is passed over, as the kernel's atomic
+    max does); elsewhere a kernel."""
+    w = backend.host_view(v)
+    if w is None:
+        return float(_speed_max(v))
+    s = np.sqrt((w[:, 0] * w[:, 0] + w[:, 1] * w[:, 1]) + w[:, 2] * w[:, 2])
+    return float(np.fmax.reduce(s, initial=0.0))
+
+
 @ti.kernel
-def speed_max(v: ti.types.ndarray()) -> float:
+def _speed_max(v: ti.types.ndarray()) -> float:
     m = 0.0
     for p in range(v.shape[0]):
         ti.atomic_max(m, v[p].norm())

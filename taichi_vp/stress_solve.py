@@ -544,8 +544,17 @@ class StressSolver:
                            self.serial_kernels())
 
     def _step(self, t: float) -> None:
-        """sigma += t d on the listed indices (d is 0 off the list)."""
-        _axpy_listed(self.act, self.n_act, self.sigma, t, self.dirn, self.serial_kernels())
+        """sigma += t d on the listed indices (d is 0 off the list). On a CPU by numpy on
+        views of the arrays (no kernel to build at the start; the same products and sums,
+        so the same bits); elsewhere a kernel."""
+        views = [backend.host_view(a) for a in (self.act, self.sigma, self.dirn)]
+        if any(w is None for w in views):
+            _axpy_listed(self.act, self.n_act, self.sigma, t, self.dirn,
+                         self.serial_kernels())
+            return
+        act, sig, d = views
+        at = tuple(act[:self.n_act].T)
+        sig[at] += t * d[at]
 
     def _newton_direction(self, sdt, inv_h, atol, max_cg):
         """Preconditioned CG for Hess d = -grad, to |residual| <= atol, on the listed

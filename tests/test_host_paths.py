@@ -98,3 +98,28 @@ def test_masks_are_the_kernels(rng, monkeypatch):
     (th, vh), (tk, vk) = _both(monkeypatch, tag)
     assert np.array_equal(th, tk) and np.array_equal(vh, vk)
     assert np.array_equal(th, (weights[..., :3] > 0).astype(np.int32))
+
+
+def test_speed_max_and_the_newton_step_are_the_kernels(rng, monkeypatch):
+    import types
+    v = _vec(3, rng.normal(size=(4000, 3)) * 10.0 ** rng.uniform(-3, 1, size=(4000, 1)))
+    host, kernel = _both(monkeypatch, lambda: pt.speed_max(v))
+    assert host == kernel == pytest.approx(np.linalg.norm(v.to_numpy(), axis=1).max(),
+                                           rel=1e-15)
+    listed = np.argwhere(rng.uniform(size=SHAPE) < 0.5).astype(np.int32)
+    act = _vec(3, np.concatenate([listed, np.zeros((7, 3), np.int32)]), ti.i32)
+    d = _vec(6, rng.normal(size=SHAPE + (6,)) * 10.0 ** rng.uniform(-4, 4, size=SHAPE + (6,)))
+    start = rng.normal(size=SHAPE + (6,))
+
+    def step():
+        sig = _vec(6, start)
+        solver = types.SimpleNamespace(act=act, n_act=len(listed), sigma=sig, dirn=d,
+                                       serial_kernels=lambda: True)
+        ss.StressSolver._step(solver, 0.3712345678901)
+        return sig.to_numpy()
+
+    host, kernel = _both(monkeypatch, step)
+    assert np.array_equal(host, kernel)
+    off = np.ones(SHAPE, bool)
+    off[tuple(listed.T)] = False
+    assert np.array_equal(host[off], start[off]) and not np.array_equal(host, start)
