@@ -349,7 +349,31 @@ def particles_to_grid(x, v, acc, wsum, vel, known, origin, inv_h, walls, determi
     _p2g(x, v, v if C is None else C, acc, wsum, acc if spare is None else spare, origin,
          inv_h, walls, chunks, C is not None)
     wk.scatter_end(spare, chunks, (acc, wsum))
-    _normalise(acc, wsum, vel, known, walls)
+    normalise(acc, wsum, vel, known, walls)
+
+
+def normalise(acc, wsum, vel, known, walls) -> None:
+    """vel = acc / wsum and known = 1 on the faces some particle reached (wsum > 1e-12), but
+    for the wall-normal faces of non-periodic box sides: 0 and unknown (:func:`_normalise`).
+    On a CPU by numpy on views of the arrays (no kernel to build at the start; the same
+    quotients); elsewhere the kernel. ``walls``: the six side kinds (Walls.vector())."""
+    views = [backend.host_view(a) for a in (acc, wsum, vel, known)]
+    if any(w is None for w in views):
+        _normalise(acc, wsum, vel, known, walls)
+        return
+    va, vw, vv, vk = views
+    hit = vw > 1e-12
+    for c in range(3):
+        if int(walls[2 * c]) != PERIODIC:
+            n = va.shape[c] - 2 * PAD - 1          # the face indices 0 and n are the walls'
+            at = [slice(None)] * 3
+            for L in (0, n):
+                at[c] = PAD + L
+                hit[tuple(at) + (c,)] = False
+    with np.errstate(all="ignore"):          # (the faces no particle reached are set next)
+        np.divide(va, np.maximum(vw, 1e-12), out=vv)
+    vv[~hit] = 0.0
+    np.copyto(vk, hit)
 
 
 def bounds(x) -> np.ndarray:

@@ -123,3 +123,33 @@ def test_speed_max_and_the_newton_step_are_the_kernels(rng, monkeypatch):
     off = np.ones(SHAPE, bool)
     off[tuple(listed.T)] = False
     assert np.array_equal(host[off], start[off]) and not np.array_equal(host, start)
+
+
+def test_the_face_normalisation_is_the_kernels(rng, monkeypatch):
+    """vel = acc / wsum where a particle reached a face, 0 and unknown elsewhere and on the
+    wall-normal faces of the non-periodic sides (here x and z; y periodic)."""
+    from taichi_vp.boundaries import FREE_SLIP, PERIODIC
+    walls = ti.Vector([FREE_SLIP, FREE_SLIP, PERIODIC, PERIODIC, FREE_SLIP, FREE_SLIP],
+                      dt=ti.i32)
+    acc = _vec(3, rng.normal(size=SHAPE + (3,)))
+    wsum_np = np.where(rng.uniform(size=SHAPE + (3,)) < 0.3, 0.0,
+                       rng.uniform(0.0, 2.0, size=SHAPE + (3,)))
+    wsum = _vec(3, wsum_np)
+
+    def norm():
+        vel = _vec(3, np.full(SHAPE + (3,), 7.0))
+        known = ti.Vector.ndarray(3, ti.i32, SHAPE)
+        pt.normalise(acc, wsum, vel, known, walls)
+        return vel.to_numpy(), known.to_numpy()
+
+    (vh, kh), (vk, kk) = _both(monkeypatch, norm)
+    assert np.array_equal(vh, vk) and np.array_equal(kh, kk)
+    pad = 2
+    for c, periodic in ((0, False), (1, True), (2, False)):
+        ends = [pad, SHAPE[c] - pad - 1]
+        face = np.take(kh[..., c], ends, axis=c)
+        assert (face.any() if periodic else not face.any()), c
+    inner = (slice(pad + 1, SHAPE[0] - pad - 1), slice(None), slice(pad + 1, SHAPE[2] - pad - 1))
+    reached = wsum_np[inner] > 1e-12
+    assert np.array_equal(kh[inner] == 1, reached)
+    assert np.array_equal(vh[inner][reached], (acc.to_numpy()[inner] / wsum_np[inner])[reached])
