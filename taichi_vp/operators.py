@@ -100,17 +100,93 @@ def fold_face_ghosts_f(vel: ti.template(), walls, serial: ti.template()):
     _ghost_planes(vel, walls, fold_face_ghost_at, True, serial)
 
 
-@ti.kernel
-def fill_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
+# The ghost layers of a whole array, launched on their own (the solve's fused kernels fill
+# theirs as stages): on a CPU by numpy on a view of the array, plane by plane, the same
+# copies, signs and additions in the same order as the kernels' points (so the same bits,
+# -0.0 included), and no kernel to build at the start; elsewhere the kernels.
+def _plane(d: int, t: int) -> tuple:
+    """The index of the plane t across axis d of a view (all of the other two axes)."""
+    at = [slice(None)] * 3
+    at[d] = t
+    return tuple(at)
+
+
+def _ghost_planes_host(v, d: int) -> tuple:
+    """(first, last, low ghost, high ghost) planes across axis d of a padded view."""
+    nd = v.shape[d] - 2 * PAD - 1
+    return (_plane(d, PAD), _plane(d, PAD + nd - 1), _plane(d, PAD - 1),
+            _plane(d, PAD + nd))
+
+
+def _side_kinds(walls) -> list:
+    return [int(walls[i]) for i in range(6)]
+
+
+def fill_face_ghosts(vel, walls) -> None:
     """Fill the ghost faces of a face array (3 components) from the walls' rules
-    (axis by axis, so corner ghosts compose: the loops of one kernel run in order)."""
+    (axis by axis, so corner ghosts compose)."""
+    v = backend.host_view(vel)
+    if v is None:
+        _fill_face_ghosts(vel, walls)
+        return
+    kinds = _side_kinds(walls)
+    for d in range(3):
+        first, last, low, high = _ghost_planes_host(v, d)
+        periodic = kinds[2 * d] == PERIODIC
+        fl = -1.0 if kinds[2 * d] == NO_SLIP else 1.0
+        fh = -1.0 if kinds[2 * d + 1] == NO_SLIP else 1.0
+        for c in range(3):
+            if c == d:
+                if periodic:
+                    v[high + (c,)] = v[first + (c,)]
+            elif periodic:
+                v[low + (c,)] = v[last + (c,)]
+                v[high + (c,)] = v[first + (c,)]
+            else:
+                v[low + (c,)] = fl * v[first + (c,)]
+                v[high + (c,)] = fh * v[last + (c,)]
+
+
+def fold_face_ghosts(vel, walls) -> None:
+    """Adjoint of :func:`fill_face_ghosts`: add what ghost faces hold into the faces they
+    copy, with the same factors, and clear the ghosts (axes in reverse order)."""
+    v = backend.host_view(vel)
+    if v is None:
+        _fold_face_ghosts(vel, walls)
+        return
+    kinds = _side_kinds(walls)
+    for d in (2, 1, 0):
+        first, last, low, high = _ghost_planes_host(v, d)
+        periodic = kinds[2 * d] == PERIODIC
+        fl = -1.0 if kinds[2 * d] == NO_SLIP else 1.0
+        fh = -1.0 if kinds[2 * d + 1] == NO_SLIP else 1.0
+        for c in range(3):
+            if c == d:
+                if periodic:
+                    v[first + (c,)] += v[high + (c,)]
+                    v[high + (c,)] = 0.0
+                else:
+                    v[first + (c,)] += 0.0           # (as the kernel's x + 0.0: -0.0 -> 0.0)
+            else:
+                glo = v[low + (c,)].copy()
+                ghi = v[high + (c,)].copy()
+                v[low + (c,)] = 0.0
+                v[high + (c,)] = 0.0
+                if periodic:
+                    v[last + (c,)] += glo
+                    v[first + (c,)] += ghi
+                else:
+                    v[first + (c,)] += fl * glo
+                    v[last + (c,)] += fh * ghi
+
+
+@ti.kernel
+def _fill_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
     fill_face_ghosts_f(vel, walls, False)
 
 
 @ti.kernel
-def fold_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
-    """Adjoint of :func:`fill_face_ghosts`: add what ghost faces hold into the faces they
-    copy, with the same factors, and clear the ghosts (axes in reverse order)."""
+def _fold_face_ghosts(vel: ti.types.ndarray(), walls: walls_t):
     fold_face_ghosts_f(vel, walls, False)
 
 
@@ -165,9 +241,25 @@ def fold_face_ghost_at(vel: ti.template(), walls, d, p, q):
                 vel[i_last][c] = vel[i_last][c] + fh * ghi
 
 
-@ti.kernel
-def fill_cell_ghosts(a: ti.types.ndarray(), walls: walls_t):
+def fill_cell_ghosts(a, walls) -> None:
     """Ghost cells: periodic copies, or zero beyond a wall (no fluid outside the box)."""
+    v = backend.host_view(a)
+    if v is None:
+        _fill_cell_ghosts(a, walls)
+        return
+    kinds = _side_kinds(walls)
+    for d in range(3):
+        first, last, low, high = _ghost_planes_host(v, d)
+        if kinds[2 * d] == PERIODIC:
+            v[low] = v[last]
+            v[high] = v[first]
+        else:
+            v[low] = 0       # (the kernel's a * 0.0, which its fast math makes a plain 0)
+            v[high] = 0
+
+
+@ti.kernel
+def _fill_cell_ghosts(a: ti.types.ndarray(), walls: walls_t):
     fill_cell_ghosts_f(a, walls, False)
 
 
@@ -190,9 +282,23 @@ def fill_cell_ghost_at(a: ti.template(), walls, d, p, q):
         a[_at(d, PAD + nd, p, q)] = a[_at(d, PAD + nd, p, q)] * 0.0
 
 
-@ti.kernel
-def fill_stress_ghosts(sig: ti.types.ndarray(), walls: walls_t):
+def fill_stress_ghosts(sig, walls) -> None:
     """Periodic axes: an edge stress at node index n is the one at index 0."""
+    v = backend.host_view(sig)
+    if v is None:
+        _fill_stress_ghosts(sig, walls)
+        return
+    kinds = _side_kinds(walls)
+    for d in range(3):
+        if kinds[2 * d] == PERIODIC:
+            first, last, low, high = _ghost_planes_host(v, d)
+            for s in range(3, 6):
+                if d in _EDGE_NODE_AXES[s]:
+                    v[high + (s,)] = v[first + (s,)]
+
+
+@ti.kernel
+def _fill_stress_ghosts(sig: ti.types.ndarray(), walls: walls_t):
     fill_stress_ghosts_f(sig, walls, False)
 
 

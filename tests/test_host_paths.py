@@ -153,3 +153,58 @@ def test_the_face_normalisation_is_the_kernels(rng, monkeypatch):
     reached = wsum_np[inner] > 1e-12
     assert np.array_equal(kh[inner] == 1, reached)
     assert np.array_equal(vh[inner][reached], (acc.to_numpy()[inner] / wsum_np[inner])[reached])
+
+
+@pytest.mark.parametrize("kinds", [("free_slip", "no_slip", "free_slip"),
+                                   ("periodic", "free_slip", "no_slip"),
+                                   ("no_slip", "periodic", "periodic")])
+def test_the_ghost_layers_are_the_kernels(rng, monkeypatch, kinds):
+    """Fill and fold of ghost faces, ghost cells (scalar, vector, integer) and ghost edge
+    stresses: the host path gives the kernels' values bit for bit (signed zeros too), for
+    free-slip, no-slip and periodic sides; and the fill does something."""
+    from taichi_vp import operators as ops
+    from taichi_vp.boundaries import KIND_CODES
+    codes = []
+    for k in kinds:                  # (low side, high side): the same kind on both here
+        codes += [KIND_CODES[k]] * 2
+    walls = ti.Vector(codes, dt=ti.i32)
+    shape = (7, 6, 8)
+
+    def values(n):
+        a = rng.normal(size=shape + ((n,) if n else ()))
+        a[rng.uniform(size=a.shape) < 0.1] = -0.0
+        return a
+
+    def run(fn, start, make):
+        def go():
+            arr = make(start)
+            fn(arr, walls)
+            return arr.to_numpy()
+        host, kernel = _both(monkeypatch, go)
+        assert np.array_equal(host, kernel)
+        assert np.array_equal(np.signbit(host), np.signbit(kernel))
+        return host
+
+    def vector(n, dtype=ti.f64):
+        def make(start):
+            a = ti.Vector.ndarray(n, dtype, shape)
+            a.from_numpy(start)
+            return a
+        return make
+
+    def scalar(dtype=ti.f64):
+        def make(start):
+            a = ti.ndarray(dtype, shape)
+            a.from_numpy(start)
+            return a
+        return make
+
+    start = values(3)
+    filled = run(ops.fill_face_ghosts, start, vector(3))
+    assert not np.array_equal(filled, start)
+    run(ops.fold_face_ghosts, start, vector(3))
+    run(ops.fill_cell_ghosts, values(0), scalar())
+    run(ops.fill_cell_ghosts, values(4), vector(4))
+    run(ops.fill_cell_ghosts, rng.integers(-5, 5, size=shape).astype(np.int32),
+        scalar(ti.i32))
+    run(ops.fill_stress_ghosts, values(6), vector(6))
