@@ -645,11 +645,36 @@ def _scaled_at(bt: ti.template(), wf: ti.template(), I, scale):
 # ---------------------------------------------------------------------------------------
 # listed indices: where a product can be nonzero
 # ---------------------------------------------------------------------------------------
-@ti.kernel
-def mark_near_weights(wc: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.types.ndarray(),
-                      mark: ti.types.ndarray()):
+def mark_near_weights(wc, ws, wf, mark) -> None:
     """mark = 1 at the storage indices of the stencil kernels' loop range that lie within
-    one index (27-neighbourhood) of a nonzero cell, stress or face weight, else 0."""
+    one index (27-neighbourhood) of a nonzero cell, stress or face weight, else 0. On a CPU
+    by numpy on views of the arrays (no kernel to build at the start; the same marks);
+    elsewhere :func:`_mark_near_weights`."""
+    views = [backend.host_view(a) for a in (wc, ws, wf, mark)]
+    if any(v is None for v in views):
+        _mark_near_weights(wc, ws, wf, mark)
+        return
+    vc, vs, vf, vm = views
+    inner = (slice(1, -1),) * 3
+    near = ((vc[inner] > 0.0) | (np.fmax.reduce(vs[inner], axis=-1) > 0.0)
+            | (np.fmax.reduce(vf[inner], axis=-1) > 0.0))
+    out = np.zeros(near.shape, dtype=bool)
+    n0, n1, n2 = near.shape
+    for o0 in (-1, 0, 1):            # out[J] |= near[J - o] for the 27 offsets o
+        for o1 in (-1, 0, 1):
+            for o2 in (-1, 0, 1):
+                dst = tuple(slice(max(o, 0), n + min(o, 0)) for o, n in
+                            zip((o0, o1, o2), (n0, n1, n2)))
+                src = tuple(slice(max(-o, 0), n - max(o, 0)) for o, n in
+                            zip((o0, o1, o2), (n0, n1, n2)))
+                out[dst] |= near[src]
+    vm[...] = 0
+    vm[inner] = out
+
+
+@ti.kernel
+def _mark_near_weights(wc: ti.types.ndarray(), ws: ti.types.ndarray(), wf: ti.types.ndarray(),
+                       mark: ti.types.ndarray()):
     for I in ti.grouped(mark):
         mark[I] = 0
     for I in ti.grouped(ti.ndrange((1, wc.shape[0] - 1), (1, wc.shape[1] - 1), (1, wc.shape[2] - 1))):

@@ -208,3 +208,33 @@ def test_the_ghost_layers_are_the_kernels(rng, monkeypatch, kinds):
     run(ops.fill_cell_ghosts, rng.integers(-5, 5, size=shape).astype(np.int32),
         scalar(ti.i32))
     run(ops.fill_stress_ghosts, values(6), vector(6))
+
+
+def test_the_marks_near_weights_are_the_kernels(rng, monkeypatch):
+    """The 27-neighbourhood of the nonzero weights: the host path marks what the kernel
+    marks, and a lone weight marks its 3 x 3 x 3 block."""
+    from taichi_vp import operators as ops
+    shape = (8, 7, 9)
+
+    def sparse(n):
+        a = rng.uniform(size=shape + ((n,) if n else ()))
+        a[rng.uniform(size=a.shape) < 0.97] = 0.0
+        return a
+
+    wc, ws, wf = ti.ndarray(ti.f64, shape), _vec(6, sparse(6)), _vec(3, sparse(3))
+    wc.from_numpy(sparse(0))
+
+    def marks(c=wc, s=ws, f=wf):
+        m = ti.ndarray(ti.i32, shape)
+        m.fill(7)
+        ops.mark_near_weights(c, s, f, m)
+        return m.to_numpy()
+
+    host, kernel = _both(monkeypatch, marks)
+    assert np.array_equal(host, kernel) and 0 < host.sum() < host.size
+    one = np.zeros(shape)
+    one[3, 3, 4] = 1.0
+    wc.from_numpy(one)
+    zero6, zero3 = _vec(6, np.zeros(shape + (6,))), _vec(3, np.zeros(shape + (3,)))
+    m = marks(wc, zero6, zero3)
+    assert m.sum() == 27 and m[2:5, 2:5, 3:6].all()
