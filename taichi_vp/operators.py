@@ -594,15 +594,30 @@ def _divergence_at(sig: ti.template(), ws: ti.template(), I):
     return t
 
 
-@ti.kernel
-def velocity_from_divergence(bt: ti.types.ndarray(), ustar: ti.types.ndarray(),
-                             wf: ti.types.ndarray(), fok: ti.types.ndarray(),
-                             us: ti.types.ndarray(), out: ti.types.ndarray(), scale: float,
-                             keep_air: ti.i32):
+def velocity_from_divergence(bt, ustar, wf, fok, us, out, scale: float, keep_air) -> None:
     """On active faces out = ustar - scale * bt / W_f (scale = dt / rho); on the other faces
     a strain stencil reads (solid faces: box walls, obstacles) their prescribed velocity us
-    (0 on box walls); on the rest ustar if keep_air else 0. (keep_air is read at run time:
-    one kernel to build for both uses.)"""
+    (0 on box walls); on the rest ustar if keep_air else 0; within the outermost storage
+    layer (the stencils' loop range). On a CPU by numpy on views of the arrays (no kernel
+    to build at the start; the same operations in the same order, so the same bits);
+    elsewhere :func:`_velocity_from_divergence`."""
+    views = [backend.host_view(a) for a in (bt, ustar, wf, fok, us, out)]
+    if any(v is None for v in views):
+        _velocity_from_divergence(bt, ustar, wf, fok, us, out, scale, int(keep_air))
+        return
+    vb, vu, vw, vk, vs, vo = (v[1:-1, 1:-1, 1:-1] for v in views)
+    active = vw > 0.0
+    with np.errstate(all="ignore"):     # (the inactive faces' quotients are not used)
+        moved = vu - (scale * vb) / vw
+    rest = np.where(vk != 0.0, vs, vu if keep_air else 0.0)
+    vo[...] = np.where(active, moved, rest)
+
+
+@ti.kernel
+def _velocity_from_divergence(bt: ti.types.ndarray(), ustar: ti.types.ndarray(),
+                              wf: ti.types.ndarray(), fok: ti.types.ndarray(),
+                              us: ti.types.ndarray(), out: ti.types.ndarray(), scale: float,
+                              keep_air: ti.i32):
     for I in ti.grouped(ti.ndrange((1, out.shape[0] - 1), (1, out.shape[1] - 1), (1, out.shape[2] - 1))):
         out[I] = velocity_at(bt, ustar, wf, fok, us, I, scale, keep_air)
 

@@ -238,3 +238,27 @@ def test_the_marks_near_weights_are_the_kernels(rng, monkeypatch):
     zero6, zero3 = _vec(6, np.zeros(shape + (6,))), _vec(3, np.zeros(shape + (3,)))
     m = marks(wc, zero6, zero3)
     assert m.sum() == 27 and m[2:5, 2:5, 3:6].all()
+
+
+@pytest.mark.parametrize("keep_air", [False, True])
+def test_the_velocity_from_the_divergence_is_the_kernels(rng, monkeypatch, keep_air):
+    from taichi_vp import operators as ops
+    wf_np = np.where(rng.uniform(size=SHAPE + (3,)) < 0.4, 0.0,
+                     rng.uniform(0.1, 1.0, size=SHAPE + (3,)))
+    fok_np = (rng.uniform(size=SHAPE + (3,)) < 0.3).astype(float)
+    bt, ustar, us = (_vec(3, rng.normal(size=SHAPE + (3,))) for _ in range(3))
+    wf, fok = _vec(3, wf_np), _vec(3, fok_np)
+
+    def velocity():
+        out = _vec(3, np.full(SHAPE + (3,), 5.0))
+        ops.velocity_from_divergence(bt, ustar, wf, fok, us, out, 0.37, keep_air)
+        return out.to_numpy()
+
+    host, kernel = _both(monkeypatch, velocity)
+    assert np.array_equal(host, kernel)
+    inner = (slice(1, -1),) * 3
+    assert np.all(host[0] == 5.0) and np.all(host[:, -1] == 5.0)      # (outside its range)
+    act = wf_np[inner] > 0
+    want = ustar.to_numpy()[inner] - 0.37 * bt.to_numpy()[inner] / np.where(act, wf_np[inner],
+                                                                           1.0)
+    assert np.array_equal(host[inner][act], want[act])
