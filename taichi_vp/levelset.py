@@ -213,6 +213,30 @@ def _average(x: ti.types.ndarray(), ksum: ti.types.ndarray(), kx: ti.types.ndarr
                                  with_solids, spare, c, chunks)
 
 
+def average_phi(ksum, kx, phi, rbar: float, cap: float, table, z0: float, dz: float) -> None:
+    """phi from the kernel sums (:func:`_average_phi`: ``|kx / ksum| - rbar`` turned into a
+    height by the flat surface's table; ``cap`` where no particle reached). On a CPU by
+    numpy on views of the arrays (no kernel to build at the start; the same operations in
+    the same order, the table's interval by a search that finds the kernel's); elsewhere
+    the kernel. ``phi`` may be ``ksum`` itself."""
+    views = [backend.host_view(a) for a in (ksum, kx, phi, table)]
+    if any(v is None for v in views):
+        _average_phi(ksum, kx, phi, rbar, cap, table, z0, dz)
+        return
+    vk, vx, vp, vt = views
+    m = vt.shape[0]
+    k = vk.copy()
+    with np.errstate(all="ignore"):          # (where no particle reached: cap, below)
+        q = vx / np.maximum(k, 1e-300)[..., None]
+        v = np.sqrt((q[..., 0] * q[..., 0] + q[..., 1] * q[..., 1]) + q[..., 2] * q[..., 2]) \
+            - rbar
+        lo = np.clip(np.searchsorted(vt, v, side="right") - 1, 0, m - 2)
+        t = vt[lo]
+        z = z0 + (lo + (v - t) / (vt[lo + 1] - t)) * dz
+    z = np.where(v >= vt[m - 1], cap, np.where(v <= vt[0], z0, z))
+    vp[...] = np.where(k > 0.0, z, cap)
+
+
 @ti.kernel
 def _average_phi(ksum: ti.types.ndarray(), kx: ti.types.ndarray(), phi: ti.types.ndarray(),
                  rbar: float, cap: float, table: ti.types.ndarray(), z0: float, dz: float):
@@ -265,10 +289,10 @@ def phi_averaged(x, phi, ksum, kx, origin, h, rule, cap, walls, mirror, box, r_n
              mirror, box, chunks, phi if solid is None else solid, solid is not None)
     wk.scatter_end(spare, chunks, (ksum, kx))
     if r_nearest is None:
-        _average_phi(ksum, kx, phi, rule.rbar, cap, rule.table, rule.z0, rule.dz)
+        average_phi(ksum, kx, phi, rule.rbar, cap, rule.table, rule.z0, rule.dz)
     else:
         phi_from_particles(x, phi, origin, h, r_nearest, cap, walls)
-        _average_phi(ksum, kx, ksum, rule.rbar, cap, rule.table, rule.z0, rule.dz)
+        average_phi(ksum, kx, ksum, rule.rbar, cap, rule.table, rule.z0, rule.dz)
         _min_into(ksum, phi)
 
 

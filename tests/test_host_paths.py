@@ -262,3 +262,28 @@ def test_the_velocity_from_the_divergence_is_the_kernels(rng, monkeypatch, keep_
     want = ustar.to_numpy()[inner] - 0.37 * bt.to_numpy()[inner] / np.where(act, wf_np[inner],
                                                                            1.0)
     assert np.array_equal(host[inner][act], want[act])
+
+
+def test_phi_from_the_kernel_sums_is_the_kernels(rng, monkeypatch):
+    """The averaged rule's phi from its sums: the host path gives the kernel's values
+    where no particle reached (cap), beyond the table (cap, z0) and inside it (the table's
+    interval searched as the kernel's bisection finds it)."""
+    table_np = np.cumsum(rng.uniform(0.1, 1.0, size=40)) * 1e-3 - 0.01
+    table = ti.ndarray(ti.f64, table_np.shape)
+    table.from_numpy(table_np)
+    k_np = np.where(rng.uniform(size=SHAPE) < 0.2, 0.0, rng.uniform(0.0, 3.0, size=SHAPE))
+    ksum = ti.ndarray(ti.f64, SHAPE)
+    ksum.from_numpy(k_np)
+    kx = _vec(3, rng.normal(size=SHAPE + (3,)) * 0.01 * k_np[..., None])
+
+    def phi():
+        out = ti.ndarray(ti.f64, SHAPE)
+        out.fill(9.0)
+        ls.average_phi(ksum, kx, out, 0.004, 0.05, table, -0.02, 1e-3)
+        return out.to_numpy()
+
+    host, kernel = _both(monkeypatch, phi)
+    assert np.array_equal(host, kernel)
+    assert np.all(host[k_np == 0.0] == 0.05)
+    inside = (host != 0.05) & (host != -0.02)
+    assert inside.sum() > 20 and (host == 0.05).sum() > (k_np == 0.0).sum()
