@@ -118,23 +118,34 @@ def _ghost_planes_host(v, d: int) -> tuple:
             _plane(d, PAD + nd))
 
 
-def _side_kinds(walls) -> list:
-    return [int(walls[i]) for i in range(6)]
+def _face_planes(v, kinds, axes):
+    """For each axis d of ``axes`` in turn: d, its (first, last, low ghost, high ghost)
+    planes, whether it is periodic and the ghost factors of its two walls (-1 no-slip,
+    +1 free-slip: :func:`_factor`)."""
+    for d in axes:
+        yield (d, *_ghost_planes_host(v, d), kinds[2 * d] == PERIODIC,
+               -1.0 if kinds[2 * d] == NO_SLIP else 1.0,
+               -1.0 if kinds[2 * d + 1] == NO_SLIP else 1.0)
+
+
+def _host_ghosts(a, walls, kernel):
+    """(a's host view, the six side kinds) for a ghost layer's numpy path, or None after
+    running ``kernel(a, walls)`` where there is no view (not a CPU)."""
+    v = backend.host_view(a)
+    if v is None:
+        kernel(a, walls)
+        return None
+    return v, [int(walls[i]) for i in range(6)]
 
 
 def fill_face_ghosts(vel, walls) -> None:
     """Fill the ghost faces of a face array (3 components) from the walls' rules
     (axis by axis, so corner ghosts compose)."""
-    v = backend.host_view(vel)
-    if v is None:
-        _fill_face_ghosts(vel, walls)
+    host = _host_ghosts(vel, walls, _fill_face_ghosts)
+    if host is None:
         return
-    kinds = _side_kinds(walls)
-    for d in range(3):
-        first, last, low, high = _ghost_planes_host(v, d)
-        periodic = kinds[2 * d] == PERIODIC
-        fl = -1.0 if kinds[2 * d] == NO_SLIP else 1.0
-        fh = -1.0 if kinds[2 * d + 1] == NO_SLIP else 1.0
+    v, kinds = host
+    for d, first, last, low, high, periodic, fl, fh in _face_planes(v, kinds, (0, 1, 2)):
         for c in range(3):
             if c == d:
                 if periodic:
@@ -150,16 +161,11 @@ def fill_face_ghosts(vel, walls) -> None:
 def fold_face_ghosts(vel, walls) -> None:
     """Adjoint of :func:`fill_face_ghosts`: add what ghost faces hold into the faces they
     copy, with the same factors, and clear the ghosts (axes in reverse order)."""
-    v = backend.host_view(vel)
-    if v is None:
-        _fold_face_ghosts(vel, walls)
+    host = _host_ghosts(vel, walls, _fold_face_ghosts)
+    if host is None:
         return
-    kinds = _side_kinds(walls)
-    for d in (2, 1, 0):
-        first, last, low, high = _ghost_planes_host(v, d)
-        periodic = kinds[2 * d] == PERIODIC
-        fl = -1.0 if kinds[2 * d] == NO_SLIP else 1.0
-        fh = -1.0 if kinds[2 * d + 1] == NO_SLIP else 1.0
+    v, kinds = host
+    for d, first, last, low, high, periodic, fl, fh in _face_planes(v, kinds, (2, 1, 0)):
         for c in range(3):
             if c == d:
                 if periodic:
@@ -243,11 +249,10 @@ def fold_face_ghost_at(vel: ti.template(), walls, d, p, q):
 
 def fill_cell_ghosts(a, walls) -> None:
     """Ghost cells: periodic copies, or zero beyond a wall (no fluid outside the box)."""
-    v = backend.host_view(a)
-    if v is None:
-        _fill_cell_ghosts(a, walls)
+    host = _host_ghosts(a, walls, _fill_cell_ghosts)
+    if host is None:
         return
-    kinds = _side_kinds(walls)
+    v, kinds = host
     for d in range(3):
         first, last, low, high = _ghost_planes_host(v, d)
         if kinds[2 * d] == PERIODIC:
@@ -284,11 +289,10 @@ def fill_cell_ghost_at(a: ti.template(), walls, d, p, q):
 
 def fill_stress_ghosts(sig, walls) -> None:
     """Periodic axes: an edge stress at node index n is the one at index 0."""
-    v = backend.host_view(sig)
-    if v is None:
-        _fill_stress_ghosts(sig, walls)
+    host = _host_ghosts(sig, walls, _fill_stress_ghosts)
+    if host is None:
         return
-    kinds = _side_kinds(walls)
+    v, kinds = host
     for d in range(3):
         if kinds[2 * d] == PERIODIC:
             first, last, low, high = _ghost_planes_host(v, d)
