@@ -464,16 +464,36 @@ def _user_error(message: str):
 
 def run_script(main) -> None:
     """A command's entry (the scene scripts, ``taichi-vp``): ``main()``, then the process
-    ends with its exit code. A :class:`UserMistake` (one line on stderr, nothing written
-    yet) ends it at once with exit code 2 (:func:`end_now`), without the interpreter's and
-    Taichi's teardown: right after Taichi's start that teardown crashed now and then
-    (SIGSEGV, exit code -11 instead of 2: about 1 run in 10 of the bad-input tests in some
-    hours, none in 240 in others; the cause was not found). Any other exit is as usual."""
+    ends with its exit code (:func:`end_after`: the exit handlers and Taichi's reset, not
+    the interpreter's teardown of its modules). A :class:`UserMistake` (one line on stderr,
+    nothing written yet) ends it at once with exit code 2 (:func:`end_now`), without the
+    interpreter's and Taichi's teardown: right after Taichi's start that teardown crashed
+    now and then (SIGSEGV, exit code -11 instead of 2: about 1 run in 10 of the bad-input
+    tests in some hours, none in 240 in others; the cause was not found). An exception,
+    or an exit from elsewhere (argparse's), ends it as usual."""
     try:
         code = main()
     except UserMistake:
         end_now(2)
-    sys.exit(code)
+    end_after(code)
+
+
+def end_after(code) -> None:
+    """A command's normal end: stdout and stderr flushed, the exit handlers run (the frame
+    writer waited for: every frame on disk), Taichi reset (which writes the kernels this
+    run compiled into its offline cache), then the process ends with ``code`` (None: 0)
+    without the interpreter's teardown of its modules, 0.1-0.15 s after a run on one core
+    that does nothing for it (docs/performance.md)."""
+    import atexit
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    atexit._run_exitfuncs()
+    try:
+        ti.reset()
+    except Exception:                   # noqa: BLE001 (no Taichi program: nothing to write)
+        pass
+    end_now(0 if code is None else int(code))
 
 
 def end_now(code: int) -> None:

@@ -91,7 +91,8 @@ def test_an_unwritable_output_directory_is_refused(tmp_path):
 def test_a_scripts_user_error_ends_the_process_without_teardown():
     """runner.run_script: a user's mistake (UserMistake, exit code 2, nothing written) ends
     the process at once, without the interpreter's teardown (atexit handlers do not run);
-    any other exit, exit code 2 from elsewhere included, ends it as usual."""
+    a normal end, exit code 2 from elsewhere included, runs the exit handlers and ends
+    with main's code (runner.end_after)."""
     code = ("import atexit, sys; atexit.register(lambda: print('teardown')); "
             "from taichi_vp.runner import run_script, _user_error; "
             "arg = sys.argv[1]; "
