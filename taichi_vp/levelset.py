@@ -489,8 +489,17 @@ def _fractions_paper(phi: ti.types.ndarray(), wc: ti.types.ndarray(), h: float,
 
 def fractions_paper(phi, wc, h, offset=0.0):
     """The paper's rule ``W = clamp(1/2 - (phi - offset)/h, 0, 1)`` at each cell centre;
-    ``offset`` (m) moves the surface outwards (see Simulation.surface_offset)."""
-    _fractions_paper(phi, wc, h, float(offset))
+    ``offset`` (m) moves the surface outwards (see Simulation.surface_offset); 0 outside
+    the window's cells. On a CPU by numpy on views of the arrays (no kernel to build at the
+    start; the same operations, so the same values); elsewhere the kernel."""
+    vp, vw = backend.host_view(phi), backend.host_view(wc)
+    if vp is None or vw is None:
+        _fractions_paper(phi, wc, h, float(offset))
+        return
+    inner = tuple(slice(PAD, n - PAD - 1) for n in vw.shape)     # the window's cells
+    w = np.clip(0.5 - (vp[inner] - float(offset)) / float(h), 0.0, 1.0)
+    vw[...] = 0.0
+    vw[inner] = w
 
 
 @ti.kernel

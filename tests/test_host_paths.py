@@ -287,3 +287,22 @@ def test_phi_from_the_kernel_sums_is_the_kernels(rng, monkeypatch):
     assert np.all(host[k_np == 0.0] == 0.05)
     inside = (host != 0.05) & (host != -0.02)
     assert inside.sum() > 20 and (host == 0.05).sum() > (k_np == 0.0).sum()
+
+
+def test_the_paper_fractions_are_the_kernels(rng, monkeypatch):
+    shape = (10, 11, 12)
+    phi = ti.ndarray(ti.f64, shape)
+    phi.from_numpy(rng.normal(scale=0.03, size=shape))
+
+    def fractions():
+        wc = ti.ndarray(ti.f64, shape)
+        wc.fill(3.0)
+        ls.fractions_paper(phi, wc, 0.01, 0.0017)
+        return wc.to_numpy()
+
+    host, kernel = _both(monkeypatch, fractions)
+    assert np.array_equal(host, kernel)
+    inner = (slice(2, -3),) * 3
+    assert host[0].max() == 0.0 and host[:, -1].max() == 0.0       # (outside the window)
+    w = host[inner]
+    assert w.min() == 0.0 and w.max() == 1.0 and ((w > 0) & (w < 1)).any()
