@@ -167,6 +167,13 @@ def host_view(a):
     return np.frombuffer(buf, dtype=dt).reshape(shape)
 
 
+def host_views(*arrays) -> "tuple | None":
+    """:func:`host_view` of each array, or None if any of them has none (a step's numpy
+    path needs all its arrays' memory, else it takes its kernel)."""
+    views = tuple(host_view(a) for a in arrays)
+    return None if any(v is None for v in views) else views
+
+
 def _host_copies() -> None:
     """On a CPU, Taichi 1.7 copies an ndarray to and from numpy (``to_numpy``,
     ``from_numpy``, ``copy_from``, and ``fill`` of f64 or vector arrays) by kernels of its

@@ -219,8 +219,8 @@ def average_phi(ksum, kx, phi, rbar: float, cap: float, table, z0: float, dz: fl
     numpy on views of the arrays (no kernel to build at the start; the same operations in
     the same order, the table's interval by a search that finds the kernel's); elsewhere
     the kernel. ``phi`` may be ``ksum`` itself."""
-    views = [backend.host_view(a) for a in (ksum, kx, phi, table)]
-    if any(v is None for v in views):
+    views = backend.host_views(ksum, kx, phi, table)
+    if views is None:
         _average_phi(ksum, kx, phi, rbar, cap, table, z0, dz)
         return
     vk, vx, vp, vt = views
@@ -492,10 +492,11 @@ def fractions_paper(phi, wc, h, offset=0.0):
     ``offset`` (m) moves the surface outwards (see Simulation.surface_offset); 0 outside
     the window's cells. On a CPU by numpy on views of the arrays (no kernel to build at the
     start; the same operations, so the same values); elsewhere the kernel."""
-    vp, vw = backend.host_view(phi), backend.host_view(wc)
-    if vp is None or vw is None:
+    views = backend.host_views(phi, wc)
+    if views is None:
         _fractions_paper(phi, wc, h, float(offset))
         return
+    vp, vw = views
     inner = tuple(slice(PAD, n - PAD - 1) for n in vw.shape)     # the window's cells
     w = np.clip(0.5 - (vp[inner] - float(offset)) / float(h), 0.0, 1.0)
     vw[...] = 0.0
@@ -601,10 +602,11 @@ def tag_from_weights(w, tag, vel) -> None:
     """tag = 1 where the face weight is > 0 (a known velocity), else 0 and vel = 0. On a CPU
     by numpy on views of the arrays (no kernel to build at the start; the same values);
     elsewhere :func:`_tag_from_weights`."""
-    vw, vt, vv = (backend.host_view(a) for a in (w, tag, vel))
-    if vw is None or vt is None or vv is None:
+    views = backend.host_views(w, tag, vel)
+    if views is None:
         _tag_from_weights(w, tag, vel)
         return
+    vw, vt, vv = views
     known = vw > 0.0
     np.copyto(vt, known)
     np.copyto(vv, 0.0, where=~known)

@@ -605,8 +605,8 @@ def velocity_from_divergence(bt, ustar, wf, fok, us, out, scale: float, keep_air
     layer (the stencils' loop range). On a CPU by numpy on views of the arrays (no kernel
     to build at the start; the same operations in the same order, so the same bits);
     elsewhere :func:`_velocity_from_divergence`."""
-    views = [backend.host_view(a) for a in (bt, ustar, wf, fok, us, out)]
-    if any(v is None for v in views):
+    views = backend.host_views(bt, ustar, wf, fok, us, out)
+    if views is None:
         _velocity_from_divergence(bt, ustar, wf, fok, us, out, scale, int(keep_air))
         return
     vb, vu, vw, vk, vs, vo = (v[1:-1, 1:-1, 1:-1] for v in views)
@@ -669,8 +669,8 @@ def mark_near_weights(wc, ws, wf, mark) -> None:
     one index (27-neighbourhood) of a nonzero cell, stress or face weight, else 0. On a CPU
     by numpy on views of the arrays (no kernel to build at the start; the same marks);
     elsewhere :func:`_mark_near_weights`."""
-    views = [backend.host_view(a) for a in (wc, ws, wf, mark)]
-    if any(v is None for v in views):
+    views = backend.host_views(wc, ws, wf, mark)
+    if views is None:
         _mark_near_weights(wc, ws, wf, mark)
         return
     vc, vs, vf, vm = views
@@ -710,13 +710,13 @@ def list_marked(mark, act, rows) -> int:
     in index order; returns count. On a CPU by numpy on views of the arrays (no kernel to
     build at the start; the same list); elsewhere by :func:`_list_marked`, a parallel
     prefix sum (``rows``: its row offsets). A list longer than act is an error."""
-    mv = backend.host_view(mark)
-    av = None if mv is None else backend.host_view(act)
-    if av is None:
+    views = backend.host_views(mark, act)
+    if views is None:
         count = int(_list_marked(mark, act, rows))
         if count > act.shape[0]:
             raise RuntimeError(f"{count} marked indices, room for {act.shape[0]}")
         return count
+    mv, av = views
     flat = np.flatnonzero(mv)
     count = int(flat.size)
     if count > av.shape[0]:

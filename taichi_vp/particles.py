@@ -357,8 +357,8 @@ def normalise(acc, wsum, vel, known, walls) -> None:
     for the wall-normal faces of non-periodic box sides: 0 and unknown (:func:`_normalise`).
     On a CPU by numpy on views of the arrays (no kernel to build at the start; the same
     quotients); elsewhere the kernel. ``walls``: the six side kinds (Walls.vector())."""
-    views = [backend.host_view(a) for a in (acc, wsum, vel, known)]
-    if any(w is None for w in views):
+    views = backend.host_views(acc, wsum, vel, known)
+    if views is None:
         _normalise(acc, wsum, vel, known, walls)
         return
     va, vw, vv, vk = views

@@ -823,8 +823,8 @@ def _copy_overlap(src, src_lo, src_n, dst, dst_lo, dst_n):
 def _body_force_into(u_adv, ustar, gdt, kind, us) -> None:
     """:func:`_body_force`; on a CPU by numpy on views of the arrays (no kernel to build at
     the start; the same additions, so the same bits)."""
-    views = [backend.host_view(a) for a in (u_adv, ustar, kind, us)]
-    if any(v is None for v in views):
+    views = backend.host_views(u_adv, ustar, kind, us)
+    if views is None:
         _body_force(u_adv, ustar, ti.Vector([float(c) for c in gdt]), kind, us)
         return
     va, vs, vk, vu = views
@@ -834,10 +834,11 @@ def _body_force_into(u_adv, ustar, gdt, kind, us) -> None:
 def _mean_into(a, b, out) -> None:
     """out = (a + b) / 2 (:func:`_mean`); on a CPU by numpy on views of the arrays (the same
     bits, and no kernel to build at the start)."""
-    va, vb, vo = (backend.host_view(x) for x in (a, b, out))
-    if va is None or vb is None or vo is None:
+    views = backend.host_views(a, b, out)
+    if views is None:
         _mean(a, b, out)
         return
+    va, vb, vo = views
     np.add(va, vb, out=vo)
     vo *= 0.5
 

@@ -547,8 +547,8 @@ class StressSolver:
         """sigma += t d on the listed indices (d is 0 off the list). On a CPU by numpy on
         views of the arrays (no kernel to build at the start; the same products and sums,
         so the same bits); elsewhere a kernel."""
-        views = [backend.host_view(a) for a in (self.act, self.sigma, self.dirn)]
-        if any(w is None for w in views):
+        views = backend.host_views(self.act, self.sigma, self.dirn)
+        if views is None:
             _axpy_listed(self.act, self.n_act, self.sigma, t, self.dirn,
                          self.serial_kernels())
             return
@@ -704,10 +704,11 @@ def _add_normal(a: ti.types.ndarray(), ws: ti.types.ndarray(), value: float):
 def _mask_stress(sig, ws) -> None:
     """sigma = 0 where it is not an unknown (W_s = 0). On a CPU by numpy on views of the
     arrays (no kernel to build at the start; the same values); elsewhere a kernel."""
-    vs, vw = backend.host_view(sig), backend.host_view(ws)
-    if vs is None or vw is None:
+    views = backend.host_views(sig, ws)
+    if views is None:
         _mask_stress_kernel(sig, ws)
         return
+    vs, vw = views
     np.copyto(vs, 0.0, where=~(vw > 0.0))
 
 
